@@ -1,0 +1,50 @@
+import dataclasses
+
+import pytest
+
+from torch_hri.config import ConfigError, apply_overrides, load_config, valid_keys
+
+
+@dataclasses.dataclass
+class Env:
+    mass: float = 1.0
+    gains: list[float] = dataclasses.field(default_factory=lambda: [1.0, 2.0])
+
+
+@dataclasses.dataclass
+class Cfg:
+    env: Env = dataclasses.field(default_factory=Env)
+    gamma: float = 0.3
+    N: int = 4
+    method: str = "vi"
+
+
+def test_valid_keys_are_dotted_leaves():
+    assert valid_keys(Cfg) == ["env.mass", "env.gains", "gamma", "N", "method"]
+
+
+def test_yaml_then_overrides(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text("env:\n  mass: 2\ngamma: 0.9\n")
+    cfg = load_config(Cfg, p, ["env.gains=[3,4.5]", "N=6"])
+    assert cfg.env.mass == 2.0 and isinstance(cfg.env.mass, float)
+    assert cfg.env.gains == [3.0, 4.5]
+    assert cfg.gamma == 0.9 and cfg.N == 6
+
+
+def test_unknown_key_lists_valid_ones(tmp_path):
+    with pytest.raises(ConfigError, match="unknown config key 'env.masss'.*env.mass, env.gains, gamma"):
+        apply_overrides(Cfg(), ["env.masss=3"])
+    p = tmp_path / "c.yaml"
+    p.write_text("gama: 0.9\n")
+    with pytest.raises(ConfigError, match="unknown config key 'gama'"):
+        load_config(Cfg, p)
+
+
+def test_bad_values_and_missing_file(tmp_path):
+    with pytest.raises(ConfigError, match="'N': expected an integer"):
+        apply_overrides(Cfg(), ["N=2.5"])
+    with pytest.raises(ConfigError, match="expected a list"):
+        apply_overrides(Cfg(), ["env.gains=3"])
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_config(Cfg, tmp_path / "nope.yaml")

@@ -1,0 +1,196 @@
+"""Typed dataclass configs loaded from YAML with ``--set section.key=value`` overrides.
+
+A config is a (possibly nested) dataclass whose defaults reproduce the paper. Values in
+YAML files and ``--set`` overrides are parsed with YAML syntax, so ``--set sim.q0=[0.4,-0.1]``
+gives a list and ``--set gamma=0.99`` a float. Unknown keys are errors listing the valid keys.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import types
+import typing
+from pathlib import Path
+from typing import Any, Sequence, TypeVar
+
+import yaml
+
+T = TypeVar("T")
+
+__all__ = [
+    "ConfigError",
+    "valid_keys",
+    "to_dict",
+    "from_dict",
+    "apply_overrides",
+    "load_config",
+    "add_config_arguments",
+    "config_from_args",
+]
+
+
+class ConfigError(ValueError):
+    """Raised for unknown keys, bad values or unreadable config files."""
+
+
+def _is_dataclass_type(tp: Any) -> bool:
+    return isinstance(tp, type) and dataclasses.is_dataclass(tp)
+
+
+def _field_types(cls: type) -> dict[str, Any]:
+    hints = typing.get_type_hints(cls)
+    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
+
+
+def valid_keys(cls: type, prefix: str = "") -> list[str]:
+    """All dotted leaf keys of a config dataclass, e.g. ``['env.mass', ..., 'gamma']``."""
+    keys: list[str] = []
+    for name, tp in _field_types(cls).items():
+        if _is_dataclass_type(tp):
+            keys.extend(valid_keys(tp, prefix + name + "."))
+        else:
+            keys.append(prefix + name)
+    return keys
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """Nested plain-python dict of a config instance (JSON/YAML serialisable)."""
+    return dataclasses.asdict(cfg)
+
+
+def _coerce(value: Any, tp: Any, key: str) -> Any:
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if tp is Any:
+        return value
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _coerce(value, a, key)
+            except ConfigError as e:  # try the next alternative
+                errors.append(str(e))
+        raise ConfigError(f"config key '{key}': value {value!r} matches none of {tp}")
+    if origin is typing.Literal:
+        if value not in args:
+            raise ConfigError(f"config key '{key}': {value!r} is not one of {list(args)}")
+        return value
+    if origin in (list, tuple, Sequence) or tp in (list, tuple):
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"config key '{key}': expected a list like [a,b], got {value!r}")
+        inner = args[0] if args else Any
+        if origin is tuple and len(args) > 1 and args[1] is not Ellipsis:
+            if len(value) != len(args):
+                raise ConfigError(f"config key '{key}': expected {len(args)} entries, got {len(value)}")
+            return tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+        out = [_coerce(v, inner, f"{key}[{i}]") for i, v in enumerate(value)]
+        return tuple(out) if origin is tuple else out
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+        raise ConfigError(f"config key '{key}': expected true/false, got {value!r}")
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                return int(value)
+            raise ConfigError(f"config key '{key}': expected an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"config key '{key}': expected a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"config key '{key}': expected a string, got {value!r}")
+        return value
+    return value
+
+
+def from_dict(cls: type[T], data: dict[str, Any] | None, prefix: str = "") -> T:
+    """Build ``cls`` from a nested dict; missing keys keep their defaults, unknown keys raise."""
+    data = dict(data or {})
+    types_ = _field_types(cls)
+    unknown = [k for k in data if k not in types_]
+    if unknown:
+        raise ConfigError(
+            f"unknown config key '{prefix}{unknown[0]}'; valid keys: {', '.join(valid_keys(cls, prefix))}"
+        )
+    kwargs = {}
+    for name, tp in types_.items():
+        if name not in data:
+            continue
+        key = prefix + name
+        if _is_dataclass_type(tp):
+            if not isinstance(data[name], dict):
+                raise ConfigError(f"config key '{key}' is a section; expected a mapping, got {data[name]!r}")
+            kwargs[name] = from_dict(tp, data[name], key + ".")
+        else:
+            kwargs[name] = _coerce(data[name], tp, key)
+    cfg = cls(**kwargs)
+    return cfg
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise ConfigError(f"cannot parse override value {text!r}: {e}") from None
+
+
+def apply_overrides(cfg: T, overrides: Sequence[str]) -> T:
+    """Return a copy of ``cfg`` with ``section.key=value`` overrides applied (YAML values)."""
+    data = to_dict(cfg)
+    cls = type(cfg)
+    keys = valid_keys(cls)
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"override {item!r} must look like section.key=value")
+        key, text = item.split("=", 1)
+        key = key.strip()
+        if key not in keys:
+            raise ConfigError(f"unknown config key '{key}'; valid keys: {', '.join(keys)}")
+        node = data
+        parts = key.split(".")
+        for p in parts[:-1]:
+            node = node[p]
+        node[parts[-1]] = _parse_value(text)
+    return from_dict(cls, data)
+
+
+def load_config(cls: type[T], path: str | Path | None = None, overrides: Sequence[str] = ()) -> T:
+    """Defaults of ``cls``, updated by the YAML file at ``path`` (if given), then by ``overrides``."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError(f"config file '{p}' does not exist")
+        try:
+            data = yaml.safe_load(p.read_text()) or {}
+        except yaml.YAMLError as e:
+            raise ConfigError(f"config file '{p}' is not valid YAML: {e}") from None
+        if not isinstance(data, dict):
+            raise ConfigError(f"config file '{p}' must hold a mapping at top level")
+    cfg = from_dict(cls, data)
+    return apply_overrides(cfg, overrides)
+
+
+def add_config_arguments(parser: argparse.ArgumentParser, default_config: str | None = None) -> None:
+    """Add ``--config PATH`` and repeatable ``--set key=value`` to a CLI parser."""
+    parser.add_argument("--config", default=default_config, help="YAML config file")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config key, e.g. --set gamma=0.99 or --set sim.q0=[0.4,-0.1] (repeatable)",
+    )
+
+
+def config_from_args(cls: type[T], args: argparse.Namespace) -> T:
+    return load_config(cls, args.config, args.overrides)

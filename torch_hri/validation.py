@@ -1,0 +1,67 @@
+"""Input checks at module boundaries: clear errors naming the argument, raised before any state changes."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+
+__all__ = ["check_tensor", "check_finite", "check_same", "check_positive"]
+
+
+def check_tensor(
+    name: str,
+    x: object,
+    trailing: Sequence[int | None] = (),
+    *,
+    dtype: torch.dtype | None = None,
+    device: torch.device | str | None = None,
+    min_dim: int | None = None,
+    floating: bool = True,
+) -> torch.Tensor:
+    """Check ``x`` is a tensor whose trailing dimensions equal ``trailing`` (None = any size).
+
+    Example: ``check_tensor("q", q, (7,))`` accepts ``(7,)``, ``(B, 7)``, ``(T, B, 7)``.
+    """
+    if not isinstance(x, torch.Tensor):
+        raise TypeError(f"{name}: expected a torch.Tensor, got {type(x).__name__}")
+    want = len(trailing) if min_dim is None else max(min_dim, len(trailing))
+    spec = "(..., " + ", ".join("*" if t is None else str(t) for t in trailing) + ")" if trailing else "(...)"
+    if x.dim() < want:
+        raise ValueError(f"{name}: expected shape {spec}, got {tuple(x.shape)}")
+    if trailing:
+        tail = x.shape[x.dim() - len(trailing):]
+        for got, exp in zip(tail, trailing):
+            if exp is not None and got != exp:
+                raise ValueError(f"{name}: expected shape {spec}, got {tuple(x.shape)}")
+    if floating and not x.is_floating_point():
+        raise TypeError(f"{name}: expected a floating-point tensor, got {x.dtype}")
+    if dtype is not None and x.dtype != dtype:
+        raise TypeError(f"{name}: expected dtype {dtype}, got {x.dtype}")
+    if device is not None and x.device != torch.device(device):
+        raise ValueError(f"{name}: expected device {torch.device(device)}, got {x.device}")
+    return x
+
+
+def check_finite(name: str, x: torch.Tensor) -> torch.Tensor:
+    """Raise ValueError if ``x`` holds NaN or inf (measurements, data, gains)."""
+    if not bool(torch.isfinite(x).all()):
+        bad = (~torch.isfinite(x)).nonzero()[0].tolist()
+        raise ValueError(f"{name}: contains NaN or inf (first at index {bad})")
+    return x
+
+
+def check_same(ref_name: str, ref: torch.Tensor, **others: torch.Tensor) -> None:
+    """All tensors share ``ref``'s dtype and device."""
+    for name, t in others.items():
+        if t.dtype != ref.dtype:
+            raise TypeError(f"{name}: dtype {t.dtype} does not match {ref_name}'s {ref.dtype}")
+        if t.device != ref.device:
+            raise ValueError(f"{name}: device {t.device} does not match {ref_name}'s {ref.device}")
+
+
+def check_positive(name: str, x: torch.Tensor | float, *, strict: bool = True) -> None:
+    t = torch.as_tensor(x)
+    ok = bool((t > 0).all()) if strict else bool((t >= 0).all())
+    if not ok:
+        raise ValueError(f"{name}: must be {'> 0' if strict else '>= 0'}, got {t.tolist()}")
