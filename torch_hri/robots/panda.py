@@ -1,0 +1,491 @@
+"""The Franka Emika Panda: kinematics and nominal rigid-body dynamics in batched torch.
+
+One description, no drift: everything here is built from the MJCF text of ``assets/panda.xml``,
+the same file :class:`torch_hri.sim.MujocoPlant` simulates.
+
+- :attr:`Panda.chain` is the pytorch-kinematics serial chain (base -> ``tcp`` site) built from that
+  text; it is the reference implementation (and is what tests compare against MuJoCo).
+- The hot path uses our own analytic batched FK / Jacobian (:meth:`Panda.fk`, :meth:`Panda.jacobian`)
+  read from MuJoCo's *compiled* model of the same text (float64 offsets, no float32 parser round-off):
+  every joint is a hinge about its body's local z axis at the body origin, so a joint transform is a
+  fixed 4x4 times Rz(q_i) and the geometric Jacobian column i is [z_i x (p - p_i); z_i].
+- J̇ is the directional derivative of J along q̇ (``torch.func.jvp``), so it is exact and
+  differentiable.
+- Dynamics (the controller's *nominal* model; the plant is perturbed separately):
+  M(q) from the body COM Jacobians (composite form of CRBA), G(q) in closed form, the bias
+  C(q, q̇)q̇ + G(q) and inverse dynamics by a batched recursive Newton-Euler pass, and a Coriolis
+  matrix C(q, q̇) = Σ_i m_i J_viᵀ J̇_vi + J_ωiᵀ (I_i J̇_ωi + [ω_i]x I_i J_ωi) for which Ṁ − 2C is
+  skew-symmetric and C q̇ equals the RNEA Coriolis/centrifugal torque. Armature (rotor inertia) is
+  part of M; joint damping is *not* part of the rigid-body terms (MuJoCo's qfrc_bias excludes it too)
+  and is exposed separately as :attr:`Panda.damping`.
+
+Shapes: ``q, qd, qdd: (..., 7)``; all methods accept any leading batch shape, float32 or float64,
+CPU or GPU (constants are cached per dtype/device).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import torch
+
+from ..validation import check_finite, check_tensor
+
+__all__ = ["Panda", "IKResult", "DEFAULT_MJCF", "load_mjcf_text", "PANDA_HOME"]
+
+DEFAULT_MJCF = Path(__file__).resolve().parents[2] / "assets" / "panda.xml"
+PANDA_HOME = (0.0, 0.0, 0.0, -1.57079, 0.0, 1.57079, -0.7853)
+
+
+def load_mjcf_text(path: str | Path | None = None) -> str:
+    """Read an MJCF file, with a clear error when it is missing."""
+    p = Path(path) if path is not None else DEFAULT_MJCF
+    if not p.is_file():
+        raise FileNotFoundError(f"MJCF model file '{p}' does not exist")
+    return p.read_text()
+
+
+def compile_mjcf(xml: str, source: str = "<string>") -> mujoco.MjModel:
+    try:
+        return mujoco.MjModel.from_xml_string(xml)
+    except ValueError as e:  # mujoco raises ValueError with the XML error text
+        raise ValueError(f"invalid MJCF model ({source}): {str(e).splitlines()[0]}") from None
+
+
+def _quat_to_mat(q: np.ndarray) -> np.ndarray:
+    out = np.zeros(9)
+    mujoco.mju_quat2Mat(out, np.asarray(q, dtype=np.float64))
+    return out.reshape(3, 3)
+
+
+@dataclasses.dataclass
+class IKResult:
+    """Batched damped-least-squares IK result. ``q: (B, 7)``; per-batch ``converged: (B,)`` bool,
+    ``residual: (B,)`` final task-error norm (position m + orientation rad), ``iterations`` run."""
+
+    q: torch.Tensor
+    converged: torch.Tensor
+    residual: torch.Tensor
+    iterations: int
+
+
+class Panda:
+    """Franka Panda kinematic + nominal dynamic model (implements ``DynamicModel``, force_dim 3).
+
+    Args:
+        xml: MJCF text; default the text of ``assets/panda.xml``.
+        path: MJCF file to read instead of ``xml``.
+        site: the end-effector site (default ``"tcp"``).
+        force_dim: 3 (translational TCP force, J = linear rows) or 6 (full wrench, J = (6, 7)).
+        build_chain: also build the pytorch-kinematics chain (reference; costs ~50 ms).
+    """
+
+    n_dof = 7
+
+    def __init__(
+        self,
+        xml: str | None = None,
+        *,
+        path: str | Path | None = None,
+        site: str = "tcp",
+        force_dim: int = 3,
+        build_chain: bool = True,
+    ) -> None:
+        if xml is not None and path is not None:
+            raise ValueError("Panda: give either xml or path, not both")
+        if force_dim not in (3, 6):
+            raise ValueError(f"force_dim: expected 3 or 6, got {force_dim}")
+        source = str(path if path is not None else (DEFAULT_MJCF if xml is None else "<string>"))
+        self.xml = xml if xml is not None else load_mjcf_text(path)
+        self.model = compile_mjcf(self.xml, source)
+        self.force_dim = force_dim
+        self.site = site
+        self._parse(self.model, site)
+        self._cache: dict[tuple[torch.dtype, torch.device], dict[str, torch.Tensor]] = {}
+        self.chain = None
+        if build_chain:
+            import pytorch_kinematics as pk
+
+            # The pk MJCF builder takes text (not a path) and only works with mujoco <= 3.3.x
+            # (mujoco 4 enums break its joint-type map); pyproject pins that.
+            self.chain = pk.build_serial_chain_from_mjcf(self.xml, site)
+
+    # ------------------------------------------------------------------ parsing
+    def _parse(self, m: mujoco.MjModel, site: str) -> None:
+        if m.nq != 7 or m.nv != 7 or m.njnt != 7:
+            raise ValueError(f"Panda model must have 7 hinge joints, got njnt={m.njnt}, nq={m.nq}")
+        sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, site)
+        if sid < 0:
+            raise ValueError(f"site '{site}' not found in the MJCF model")
+        joint_bodies = []
+        for j in range(7):
+            if m.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE:
+                raise ValueError(f"joint {j}: only hinge joints are supported")
+            if not np.allclose(m.jnt_axis[j], [0, 0, 1]) or not np.allclose(m.jnt_pos[j], 0):
+                raise ValueError(f"joint {j}: the fast kinematics needs hinges about local z at the body origin")
+            joint_bodies.append(int(m.jnt_bodyid[j]))
+        for a, b in zip(joint_bodies[:-1], joint_bodies[1:]):
+            if m.body_parentid[b] != a:
+                raise ValueError("the Panda model must be a serial chain (each joint body the child of the previous)")
+
+        def body_T(b: int) -> np.ndarray:
+            T = np.eye(4)
+            T[:3, :3] = _quat_to_mat(m.body_quat[b])
+            T[:3, 3] = m.body_pos[b]
+            return T
+
+        # World -> parent of joint body 1 (fixed bodies above the first joint).
+        T_base = np.eye(4)
+        chain_up = []
+        b = int(m.body_parentid[joint_bodies[0]])
+        while b != 0:
+            chain_up.append(b)
+            b = int(m.body_parentid[b])
+        for b in reversed(chain_up):
+            T_base = T_base @ body_T(b)
+        self._T_base = T_base
+        self._T_joint = np.stack([body_T(b) for b in joint_bodies])  # (7, 4, 4), before Rz(q_i)
+
+        # Fixed tail: last joint body -> site (through any welded bodies such as the hand).
+        site_body = int(m.site_bodyid[sid])
+        tail = []
+        b = site_body
+        while b != joint_bodies[-1]:
+            if b == 0 or m.body_jntnum[b] != 0:
+                raise ValueError(f"site '{site}' must hang off the last joint body through fixed bodies")
+            tail.append(b)
+            b = int(m.body_parentid[b])
+        T_tail = np.eye(4)
+        for b in reversed(tail):
+            T_tail = T_tail @ body_T(b)
+        T_site = np.eye(4)
+        T_site[:3, :3] = _quat_to_mat(m.site_quat[sid])
+        T_site[:3, 3] = m.site_pos[sid]
+        self._T_tail = T_tail @ T_site
+        self._site_body = site_body
+        self._T_sitebody_in_last = T_tail  # last joint body -> site body
+
+        # Inertials per joint body, with fixed descendants (the hand) merged in: exact, because a
+        # welded body moves rigidly with its parent.
+        moving = [set() for _ in range(7)]
+        for b in range(1, m.nbody):
+            a = b
+            while a != 0 and a not in joint_bodies:
+                a = int(m.body_parentid[a])
+            if a != 0:
+                moving[joint_bodies.index(a)].add(b)
+        mass, com, inertia = [], [], []
+        for k, jb in enumerate(joint_bodies):
+            parts = []
+            for b in moving[k]:
+                # pose of body b in the joint body's frame (b is jb or a fixed descendant)
+                T = np.eye(4)
+                a = b
+                while a != jb:
+                    T = body_T(a) @ T
+                    a = int(m.body_parentid[a])
+                R_i = T[:3, :3] @ _quat_to_mat(m.body_iquat[b])
+                parts.append((m.body_mass[b], T[:3, :3] @ m.body_ipos[b] + T[:3, 3], R_i @ np.diag(m.body_inertia[b]) @ R_i.T))
+            mt = sum(p[0] for p in parts)
+            c = sum(p[0] * p[1] for p in parts) / mt
+            I = np.zeros((3, 3))
+            for mi, ci, Ii in parts:
+                d = ci - c
+                I += Ii + mi * (d @ d * np.eye(3) - np.outer(d, d))
+            mass.append(mt)
+            com.append(c)
+            inertia.append(I)
+        self._mass = np.array(mass)
+        self._com = np.stack(com)  # (7, 3) in joint-body frames
+        self._inertia = np.stack(inertia)  # (7, 3, 3) about the COM, joint-body frames
+        self._armature = np.array(m.dof_armature)
+        self.damping = torch.tensor(np.array(m.dof_damping))
+        self._gravity = np.array(m.opt.gravity)
+        self.joint_names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(7)]
+        self.joint_bodies = joint_bodies
+        self.q_min = torch.tensor(np.array(m.jnt_range[:, 0]))
+        self.q_max = torch.tensor(np.array(m.jnt_range[:, 1]))
+        tl = np.full(7, np.inf)
+        for a in range(m.nu):
+            if m.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT and m.actuator_ctrllimited[a]:
+                tl[m.actuator_trnid[a, 0]] = min(abs(m.actuator_ctrlrange[a, 0]), abs(m.actuator_ctrlrange[a, 1])) * abs(m.actuator_gear[a, 0])
+        self.torque_limit = torch.tensor(tl)
+        key = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, "home")
+        self.q_home = torch.tensor(np.array(m.key_qpos[key]) if key >= 0 else np.array(PANDA_HOME))
+
+    def _const(self, like: torch.Tensor) -> dict[str, torch.Tensor]:
+        key = (like.dtype, like.device)
+        c = self._cache.get(key)
+        if c is None:
+            t = lambda a: torch.as_tensor(a, dtype=like.dtype, device=like.device)  # noqa: E731
+            TJ = self._T_joint
+            # R_fixed @ Rz(q) = cos(q) * A + sin(q) * S + Z, split once so the batched FK is 3 fused ops.
+            A = np.zeros_like(TJ)
+            S = np.zeros_like(TJ)
+            Z = np.zeros_like(TJ)
+            A[:, :3, 0] = TJ[:, :3, 0]
+            A[:, :3, 1] = TJ[:, :3, 1]
+            S[:, :3, 0] = TJ[:, :3, 1]
+            S[:, :3, 1] = -TJ[:, :3, 0]
+            Z[:, :3, 2] = TJ[:, :3, 2]
+            Z[:, :3, 3] = TJ[:, :3, 3]
+            Z[:, 3, 3] = 1.0
+            c = {
+                "A": t(A), "S": t(S), "Z": t(Z), "T_base": t(self._T_base), "T_tail": t(self._T_tail),
+                "mass": t(self._mass), "com": t(self._com), "inertia": t(self._inertia),
+                "armature": t(self._armature), "gravity": t(self._gravity),
+                "mask": t(np.tril(np.ones((7, 7)))),  # [body i, joint j] = 1 if j <= i
+            }
+            self._cache[key] = c
+        return c
+
+    def _check_q(self, name: str, q: torch.Tensor) -> torch.Tensor:
+        return check_tensor(name, q, (7,))
+
+    # ------------------------------------------------------------------ kinematics
+    def joint_frames(self, q: torch.Tensor) -> torch.Tensor:
+        """World poses of the 7 joint bodies (after their joint rotation): (..., 7, 4, 4)."""
+        self._check_q("q", q)
+        c = self._const(q)
+        cq, sq = torch.cos(q)[..., None, None], torch.sin(q)[..., None, None]
+        local = cq * c["A"] + sq * c["S"] + c["Z"]  # (..., 7, 4, 4)
+        T = c["T_base"].expand(q.shape[:-1] + (4, 4))
+        frames = []
+        for i in range(7):
+            T = T @ local[..., i, :, :]
+            frames.append(T)
+        return torch.stack(frames, dim=-3)
+
+    def fk(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """TCP position (..., 3) and rotation matrix (..., 3, 3) in the world (= chain root) frame."""
+        T = self.joint_frames(q)[..., -1, :, :] @ self._const(q)["T_tail"]
+        return T[..., :3, 3], T[..., :3, :3]
+
+    def _jacobian_from_frames(self, frames: torch.Tensor, T_tcp: torch.Tensor) -> torch.Tensor:
+        z = frames[..., :3, 2]  # (..., 7, 3) joint axes in world
+        p = frames[..., :3, 3]  # (..., 7, 3) joint anchors
+        pe = T_tcp[..., None, :3, 3]
+        jv = torch.linalg.cross(z, pe - p, dim=-1)
+        return torch.cat([jv, z], dim=-1).transpose(-1, -2)  # (..., 6, 7)
+
+    def jacobian6(self, q: torch.Tensor) -> torch.Tensor:
+        """Geometric TCP Jacobian (..., 6, 7): rows 0-2 linear, 3-5 angular (MuJoCo's [jacp; jacr])."""
+        frames = self.joint_frames(q)
+        T_tcp = frames[..., -1, :, :] @ self._const(q)["T_tail"]
+        return self._jacobian_from_frames(frames, T_tcp)
+
+    def fk_jacobian(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(position (..., 3), rotation (..., 3, 3), J (..., 6, 7)) sharing one FK pass (hot path)."""
+        frames = self.joint_frames(q)
+        T_tcp = frames[..., -1, :, :] @ self._const(q)["T_tail"]
+        return T_tcp[..., :3, 3], T_tcp[..., :3, :3], self._jacobian_from_frames(frames, T_tcp)
+
+    def jacobian(self, q: torch.Tensor) -> torch.Tensor:
+        """J(q) for the measured force: (..., force_dim, 7) (translational rows when force_dim = 3)."""
+        J = self.jacobian6(q)
+        return J[..., :3, :] if self.force_dim == 3 else J
+
+    def jacobian_dot(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
+        """J̇(q, q̇) = dJ/dt along q̇: (..., 6, 7), by forward-mode AD (torch.func.jvp)."""
+        check_tensor("qd", qd, (7,))
+        return torch.func.jvp(self.jacobian6, (q,), (qd,))[1]
+
+    def tcp_velocity(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
+        """TCP twist [v; ω] = J q̇: (..., 6)."""
+        return (self.jacobian6(q) @ qd[..., None])[..., 0]
+
+    def fk_chain(self, q: torch.Tensor) -> torch.Tensor:
+        """Reference TCP pose from pytorch-kinematics: (..., 4, 4)."""
+        self._require_chain()
+        self.chain.to(dtype=q.dtype, device=q.device)
+        return self.chain.forward_kinematics(q).get_matrix()
+
+    def jacobian_chain(self, q: torch.Tensor) -> torch.Tensor:
+        """Reference TCP Jacobian from pytorch-kinematics: (B, 6, 7)."""
+        self._require_chain()
+        self.chain.to(dtype=q.dtype, device=q.device)
+        return self.chain.jacobian(q)
+
+    def _require_chain(self) -> None:
+        if self.chain is None:
+            raise RuntimeError("Panda was built with build_chain=False; the pytorch-kinematics chain is unavailable")
+
+    # ------------------------------------------------------------------ dynamics
+    def _com_kinematics(self, q: torch.Tensor):
+        """World COMs (..., 7, 3), COM Jacobians J_v (..., 7, 3, 7), J_ω (..., 7, 3, 7), world inertias."""
+        c = self._const(q)
+        frames = self.joint_frames(q)
+        R = frames[..., :3, :3]
+        p = frames[..., :3, 3]
+        z = frames[..., :3, 2]
+        com = p + (R @ c["com"][..., None])[..., 0]  # (..., 7, 3)
+        # column j of body i's COM Jacobian: z_j x (c_i - p_j) for j <= i
+        d = com[..., :, None, :] - p[..., None, :, :]  # (..., 7i, 7j, 3)
+        jv = torch.linalg.cross(z[..., None, :, :].expand_as(d), d, dim=-1) * c["mask"][..., None]
+        jw = z[..., None, :, :] * c["mask"][..., None]
+        I_w = R @ c["inertia"] @ R.transpose(-1, -2)
+        return com, jv.transpose(-1, -2), jw.transpose(-1, -2), I_w
+
+    def mass_matrix(self, q: torch.Tensor) -> torch.Tensor:
+        """M(q) = Σ_i m_i J_viᵀJ_vi + J_ωiᵀ I_i J_ωi + diag(armature): (..., 7, 7)."""
+        c = self._const(q)
+        _, jv, jw, I_w = self._com_kinematics(q)
+        M = torch.einsum("...i,...ikj,...ikl->...jl", c["mass"].expand(q.shape[:-1] + (7,)), jv, jv)
+        M = M + (jw.transpose(-1, -2) @ I_w @ jw).sum(-3)
+        return M + torch.diag_embed(c["armature"].expand_as(q))
+
+    def gravity(self, q: torch.Tensor) -> torch.Tensor:
+        """G(q) = −Σ_i m_i J_viᵀ g: (..., 7) (the torque that holds the arm still)."""
+        c = self._const(q)
+        frames = self.joint_frames(q)
+        R, p, z = frames[..., :3, :3], frames[..., :3, 3], frames[..., :3, 2]
+        com = p + (R @ c["com"][..., None])[..., 0]
+        mg = c["mass"][..., None] * c["gravity"]  # (7, 3) weight of each body
+        # joint j carries bodies i >= j: G_j = −z_j · Σ_{i>=j} (c_i − p_j) x m_i g
+        msum = torch.flip(torch.cumsum(torch.flip(mg, [-2]), -2), [-2])  # Σ_{i>=j} m_i g
+        mcsum = torch.flip(torch.cumsum(torch.flip(torch.linalg.cross(com, mg.expand_as(com), dim=-1), [-2]), -2), [-2])
+        moment = mcsum - torch.linalg.cross(p, msum.expand_as(p), dim=-1)
+        return -(z * moment).sum(-1)
+
+    def rnea(self, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor, *, gravity: bool = True) -> torch.Tensor:
+        """Recursive Newton-Euler inverse dynamics τ = M q̈ + C q̇ + G (incl. armature): (..., 7)."""
+        check_tensor("qd", qd, (7,))
+        check_tensor("qdd", qdd, (7,))
+        c = self._const(q)
+        frames = self.joint_frames(q)
+        R, p, z = frames[..., :3, :3], frames[..., :3, 3], frames[..., :3, 2]
+        r = (R @ c["com"][..., None])[..., 0]  # COM offsets in world
+        I_w = R @ c["inertia"] @ R.transpose(-1, -2)
+        cross = lambda a, b: torch.linalg.cross(a, b, dim=-1)  # noqa: E731
+        shape = q.shape[:-1] + (3,)
+        w = torch.zeros(shape, dtype=q.dtype, device=q.device)
+        wd = torch.zeros_like(w)
+        # base acceleration −g: the classic trick that puts gravity into every body's inertial force
+        a = (-c["gravity"]).expand(shape) if gravity else torch.zeros_like(w)
+        p_prev = c["T_base"][:3, 3].expand(shape)
+        F, N = [], []
+        for i in range(7):
+            zi = z[..., i, :]
+            dp = p[..., i, :] - p_prev
+            a = a + cross(wd, dp) + cross(w, cross(w, dp))  # joint anchor acceleration (on the parent)
+            w_new = w + zi * qd[..., i : i + 1]
+            wd = wd + zi * qdd[..., i : i + 1] + cross(w, zi * qd[..., i : i + 1])
+            w = w_new
+            ri = r[..., i, :]
+            ac = a + cross(wd, ri) + cross(w, cross(w, ri))
+            Iw = (I_w[..., i, :, :] @ w[..., None])[..., 0]
+            Iwd = (I_w[..., i, :, :] @ wd[..., None])[..., 0]
+            Fi = c["mass"][i] * ac
+            F.append(Fi)
+            N.append(Iwd + cross(w, Iw) + cross(ri, Fi))  # moment about the joint anchor p_i
+            p_prev = p[..., i, :]
+        tau = []
+        f = torch.zeros_like(w)
+        n = torch.zeros_like(w)
+        for i in reversed(range(7)):
+            if i < 6:
+                n = n + cross(p[..., i + 1, :] - p[..., i, :], f)
+            f = f + F[i]
+            n = n + N[i]
+            tau.append((z[..., i, :] * n).sum(-1))
+        tau = torch.stack(tau[::-1], dim=-1)
+        return tau + c["armature"] * qdd
+
+    def bias(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
+        """C(q, q̇)q̇ + G(q) (MuJoCo's qfrc_bias): (..., 7)."""
+        return self.rnea(q, qd, torch.zeros_like(qd))
+
+    def inverse_dynamics(self, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor) -> torch.Tensor:
+        """τ = M(q)q̈ + C(q, q̇)q̇ + G(q) (rigid body + armature, no damping): (..., 7)."""
+        return self.rnea(q, qd, qdd)
+
+    def coriolis(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
+        """C(q, q̇): (..., 7, 7) with Ṁ − 2C skew and C q̇ = bias − G."""
+        check_tensor("qd", qd, (7,))
+        c = self._const(q)
+
+        def com_jac(qq):
+            _, jv, jw, _ = self._com_kinematics(qq)
+            return jv, jw
+
+        (jv, jw), (jvd, jwd) = torch.func.jvp(com_jac, (q,), (qd,))
+        _, _, _, I_w = self._com_kinematics(q)
+        w = (jw @ qd[..., None, :, None])[..., 0]  # (..., 7, 3) body angular velocities
+        wx = torch.zeros(w.shape + (3,), dtype=q.dtype, device=q.device)
+        wx = torch.stack(
+            [
+                torch.stack([torch.zeros_like(w[..., 0]), -w[..., 2], w[..., 1]], -1),
+                torch.stack([w[..., 2], torch.zeros_like(w[..., 0]), -w[..., 0]], -1),
+                torch.stack([-w[..., 1], w[..., 0], torch.zeros_like(w[..., 0])], -1),
+            ],
+            -2,
+        )
+        Cv = torch.einsum("...i,...ikj,...ikl->...jl", c["mass"].expand(q.shape[:-1] + (7,)), jv, jvd)
+        Cw = (jw.transpose(-1, -2) @ (I_w @ jwd + wx @ I_w @ jw)).sum(-3)
+        return Cv + Cw
+
+    # ------------------------------------------------------------------ IK
+    def ik(
+        self,
+        pos: torch.Tensor,
+        rot: torch.Tensor | None = None,
+        q0: torch.Tensor | None = None,
+        *,
+        q_posture: torch.Tensor | None = None,
+        damping: float = 1e-3,
+        posture_gain: float = 0.5,
+        max_iters: int = 200,
+        tol: float = 1e-12,
+    ) -> IKResult:
+        """Batched damped-least-squares IK for the TCP pose.
+
+        Iterates q ← q + Jᵀ(JJᵀ + λ²I)⁻¹ e + (I − J⁺J) k (q_posture − q), where e = [p* − p; ½Σ r_k x r*_k]
+        (orientation error from the rotation columns); the null-space posture term resolves the
+        Panda's one redundant degree of freedom smoothly, so the solution is a smooth function of
+        the target (needed for consistent q̇_r, q̈_r). Converged where ‖e‖ < tol.
+
+        Args:
+            pos: (B, 3) target TCP positions. rot: (B, 3, 3) target rotations or None (position only).
+            q0: (B, 7) initial guess (default home). q_posture: (7,) or (B, 7) (default home).
+        """
+        check_tensor("pos", pos, (3,))
+        check_finite("pos", pos)
+        if rot is not None:
+            check_tensor("rot", rot, (3, 3))
+            if rot.shape[:-2] != pos.shape[:-1]:
+                raise ValueError(f"rot: expected shape {tuple(pos.shape[:-1]) + (3, 3)}, got {tuple(rot.shape)}")
+        home = self.q_home.to(pos)
+        q = home.expand(pos.shape[:-1] + (7,)).clone() if q0 is None else check_tensor("q0", q0, (7,)).clone()
+        qp = home if q_posture is None else q_posture.to(pos)
+        eye6 = torch.eye(6 if rot is not None else 3, dtype=pos.dtype, device=pos.device)
+        eye7 = torch.eye(7, dtype=pos.dtype, device=pos.device)
+        lo, hi = self.q_min.to(pos), self.q_max.to(pos)
+        it = 0
+        err = torch.full(pos.shape[:-1], float("inf"), dtype=pos.dtype, device=pos.device)
+        for it in range(1, max_iters + 1):
+            p, R, J6 = self.fk_jacobian(q)
+            e = pos - p
+            J = J6
+            if rot is not None:
+                eo = 0.5 * torch.linalg.cross(R, rot, dim=-2).sum(-1)  # Σ_k r_k x r*_k over columns
+                e = torch.cat([e, eo], -1)
+            else:
+                J = J6[..., :3, :]
+            err = e.norm(dim=-1)
+            if bool((err < tol).all()):
+                break
+            JJt = J @ J.transpose(-1, -2) + damping**2 * eye6
+            dq = (J.transpose(-1, -2) @ torch.linalg.solve(JJt, e[..., None]))[..., 0]
+            # the null-space projector uses the (nearly) undamped pseudo-inverse: a damped one leaks
+            # the posture pull into the task and stalls convergence at ~λ²·‖posture error‖
+            Jp = J.transpose(-1, -2) @ torch.linalg.inv(J @ J.transpose(-1, -2) + 1e-10 * eye6)
+            N = eye7 - Jp @ J
+            dq = dq + (N @ (posture_gain * (qp - q))[..., None])[..., 0]
+            q = torch.minimum(torch.maximum(q + dq, lo), hi)
+        return IKResult(q=q, converged=err < max(tol, 1e-9), residual=err, iterations=it)
+
+    def __repr__(self) -> str:
+        return f"Panda(site={self.site!r}, force_dim={self.force_dim}, chain={'yes' if self.chain is not None else 'no'})"
