@@ -1,0 +1,77 @@
+"""Plant-only model perturbation: the simulated Panda differs from the controller's nominal model.
+
+Each moving body's mass is scaled by a seeded factor s ~ U[mass_scale] and its rotational inertia
+by the same factor (a uniformly denser/lighter link: COM unchanged, inertia stays physically
+consistent). Joint damping gets a seeded extra term and Coulomb friction (MuJoCo ``frictionloss``)
+is added. The nominal :class:`~torch_hri.robots.panda.Panda` always reads the unperturbed file.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import mujoco
+import numpy as np
+
+__all__ = ["PerturbationConfig", "Perturbation", "perturb_model"]
+
+
+@dataclasses.dataclass
+class PerturbationConfig:
+    """Ranges of the plant perturbation (defaults: the issue's ±20 % link masses)."""
+
+    mass_scale: tuple[float, float] = (0.8, 1.2)
+    extra_damping: tuple[float, float] = (0.0, 0.5)  # N·m·s/rad added to each joint's damping
+    frictionloss: tuple[float, float] = (0.0, 0.3)  # N·m Coulomb friction per joint
+    enabled: bool = True
+
+    def validate(self) -> None:
+        for name in ("mass_scale", "extra_damping", "frictionloss"):
+            lo, hi = getattr(self, name)
+            if not (np.isfinite(lo) and np.isfinite(hi)) or lo > hi:
+                raise ValueError(f"perturbation.{name}: expected a range [lo, hi] with lo <= hi, got {[lo, hi]}")
+        if self.mass_scale[0] <= 0:
+            raise ValueError(f"perturbation.mass_scale: must be > 0, got {list(self.mass_scale)}")
+        if self.extra_damping[0] < 0 or self.frictionloss[0] < 0:
+            raise ValueError("perturbation.extra_damping / frictionloss: must be >= 0")
+
+
+@dataclasses.dataclass
+class Perturbation:
+    """What was drawn for one robot: per-body mass scale (nbody,), per-joint extra damping and friction (7,)."""
+
+    mass_scale: np.ndarray
+    extra_damping: np.ndarray
+    frictionloss: np.ndarray
+
+
+def perturb_model(
+    model: mujoco.MjModel, cfg: PerturbationConfig, rng: np.random.Generator
+) -> tuple[mujoco.MjModel, Perturbation]:
+    """Return a perturbed copy of ``model`` (the input is left untouched) and what was drawn."""
+    cfg.validate()
+    m = copy.deepcopy(model)
+    scale = np.ones(m.nbody)
+    damp = np.zeros(m.nv)
+    fric = np.zeros(m.nv)
+    if cfg.enabled:
+        moving = np.array([b for b in range(1, m.nbody) if _has_joint_above(m, b)])
+        scale[moving] = rng.uniform(*cfg.mass_scale, size=len(moving))
+        damp = rng.uniform(*cfg.extra_damping, size=m.nv)
+        fric = rng.uniform(*cfg.frictionloss, size=m.nv)
+        m.body_mass[:] = m.body_mass * scale
+        m.body_inertia[:] = m.body_inertia * scale[:, None]
+        m.dof_damping[:] = m.dof_damping + damp
+        m.dof_frictionloss[:] = m.dof_frictionloss + fric
+        # derived constants (subtree masses, constraint inverse weights) follow the new inertials
+        mujoco.mj_setConst(m, mujoco.MjData(m))
+    return m, Perturbation(mass_scale=scale, extra_damping=damp, frictionloss=fric)
+
+
+def _has_joint_above(m: mujoco.MjModel, b: int) -> bool:
+    while b != 0:
+        if m.body_jntnum[b] > 0:
+            return True
+        b = int(m.body_parentid[b])
+    return False

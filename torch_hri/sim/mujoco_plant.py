@@ -1,0 +1,297 @@
+"""``MujocoPlant``: B simulated Pandas (one MjModel + MjData each), stepped with torques and TCP wrenches.
+
+- Torques ``tau: (B, 7)`` are saturated at the model's actuator limits (87/12 N·m) *here*, so every
+  controller sees the same limits and the saturation is reported (``PlantState.saturated``).
+- The external TCP wrench ``(B, 3)`` (force) or ``(B, 6)`` (force, torque) is applied through
+  ``xfrc_applied`` of the site's body: force f at the COM plus the moment (p_tcp − p_com) x f, i.e.
+  exactly a force acting at the TCP point (tests check it against ``mj_applyFT``).
+- Batches of ``parallel_threshold`` robots or more are stepped by ``mujoco.rollout`` on a persistent
+  C thread pool (the GIL is released for the whole batch); smaller batches by ``mj_step`` in a loop,
+  which has less per-call overhead. Both paths give the same result.
+- Divergence is an error, never silent garbage: NaN/inf or |q̇| above ``max_qvel`` in any robot, a
+  MuJoCo warning (bad qacc, unstable qpos/qvel -- MuJoCo would otherwise silently reset that robot to
+  qpos0), or a time jump raise :class:`SimulationDiverged` naming the robots; the plant's state is
+  left at the last good step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import torch
+
+from ..robots.panda import Panda, compile_mjcf, load_mjcf_text
+from ..robots.perturb import Perturbation, PerturbationConfig, perturb_model
+from ..validation import check_finite, check_tensor
+
+__all__ = ["MujocoPlant", "PlantState", "SimulationDiverged"]
+
+
+class SimulationDiverged(RuntimeError):
+    """The simulation produced NaN/inf, exploded, or MuJoCo reported an instability."""
+
+
+@dataclasses.dataclass
+class PlantState:
+    """``t`` seconds; ``q, qd: (B, 7)``; ``tau: (B, 7)`` the torque actually applied after saturation;
+    ``saturated: (B, 7)`` bool, where |τ_cmd| exceeded the limit this step."""
+
+    t: float
+    q: torch.Tensor
+    qd: torch.Tensor
+    tau: torch.Tensor
+    saturated: torch.Tensor
+
+
+_S = mujoco.mjtState
+_STATE_SPEC = int(_S.mjSTATE_TIME | _S.mjSTATE_QPOS | _S.mjSTATE_QVEL | _S.mjSTATE_ACT)
+_CTRL_SPEC = int(_S.mjSTATE_CTRL | _S.mjSTATE_XFRC_APPLIED)
+
+
+class MujocoPlant:
+    """B Panda robots in MuJoCo with torch state.
+
+    Args:
+        batch_size: number of robots B.
+        path / xml: the MJCF (default ``assets/panda.xml``); a missing or invalid file raises.
+        perturbation: plant-only model error per robot (None: all robots nominal).
+        seed: seeds the perturbation draws (robot b gets the b-th draw of ``default_rng(seed)``).
+        n_threads: threads for the batched path (default: all cores).
+        parallel_threshold: batches at least this large use ``mujoco.rollout``.
+        dtype / device: of the returned torch tensors.
+        max_qvel: |q̇| (rad/s) above which the simulation counts as diverged.
+        site: where external wrenches act (default the TCP site).
+    """
+
+    def __init__(
+        self,
+        batch_size: int = 1,
+        *,
+        path: str | Path | None = None,
+        xml: str | None = None,
+        perturbation: PerturbationConfig | None = None,
+        seed: int = 0,
+        n_threads: int | None = None,
+        parallel_threshold: int = 8,
+        dtype: torch.dtype = torch.float64,
+        device: torch.device | str = "cpu",
+        max_qvel: float = 50.0,
+        site: str = "tcp",
+    ) -> None:
+        if not isinstance(batch_size, int) or batch_size < 1:
+            raise ValueError(f"batch_size: expected a positive integer, got {batch_size!r}")
+        if xml is not None and path is not None:
+            raise ValueError("MujocoPlant: give either xml or path, not both")
+        if max_qvel <= 0:
+            raise ValueError(f"max_qvel: must be > 0, got {max_qvel}")
+        source = str(path) if path is not None else "<default assets/panda.xml>" if xml is None else "<string>"
+        self.xml = xml if xml is not None else load_mjcf_text(path)
+        base = compile_mjcf(self.xml, source)
+        if base.nu != 7 or base.nv != 7:
+            raise ValueError(f"MujocoPlant expects 7 joints and 7 motors, got nv={base.nv}, nu={base.nu}")
+        self.nominal_model = base
+        self.kin = Panda(self.xml, site=site, build_chain=False)  # kinematics are not perturbed
+        self.batch_size = batch_size
+        self.dtype, self.device = dtype, torch.device(device)
+        self.dt = float(base.opt.timestep)
+        self.max_qvel = float(max_qvel)
+        rng = np.random.default_rng(seed)
+        self.models: list[mujoco.MjModel] = []
+        self.perturbations: list[Perturbation] = []
+        for _ in range(batch_size):
+            if perturbation is None:
+                self.models.append(base)
+                self.perturbations.append(Perturbation(np.ones(base.nbody), np.zeros(7), np.zeros(7)))
+            else:
+                m, p = perturb_model(base, perturbation, rng)
+                self.models.append(m)
+                self.perturbations.append(p)
+        self.datas = [mujoco.MjData(m) for m in self.models]
+        self.n_threads = max(1, min(n_threads or os.cpu_count() or 1, batch_size))
+        self._use_rollout = batch_size >= parallel_threshold
+        self._rollout = None
+        if self._use_rollout:
+            from mujoco import rollout
+
+            self._rollout = rollout.Rollout(nthread=self.n_threads)
+            self._thread_datas = [mujoco.MjData(base) for _ in range(self.n_threads)]
+        self._nstate = mujoco.mj_stateSize(base, _STATE_SPEC)
+        self._nctrl = mujoco.mj_stateSize(base, _CTRL_SPEC)
+        self._state = np.zeros((batch_size, self._nstate))
+        self._ctrl = np.zeros((batch_size, 1, self._nctrl))
+        self._out = np.zeros((batch_size, 1, self._nstate))
+        self._wrench_body = int(self.kin._site_body)
+        self._xfrc_off = base.nu + 6 * self._wrench_body
+        self._ipos_wrench_body = torch.tensor(np.array(base.body_ipos[self._wrench_body]))
+        lim = np.array([base.actuator_ctrlrange[a] for a in range(base.nu)])
+        self.torque_limit = torch.tensor(np.minimum(np.abs(lim[:, 0]), np.abs(lim[:, 1])), dtype=dtype, device=self.device)
+        self.q_min = torch.tensor(np.array(base.jnt_range[:, 0]), dtype=dtype, device=self.device)
+        self.q_max = torch.tensor(np.array(base.jnt_range[:, 1]), dtype=dtype, device=self.device)
+        self._last_tau = torch.zeros(batch_size, 7, dtype=dtype, device=self.device)
+        self._last_sat = torch.zeros(batch_size, 7, dtype=torch.bool, device=self.device)
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    @property
+    def t(self) -> float:
+        return float(self._state[0, 0])
+
+    @property
+    def q(self) -> torch.Tensor:
+        """(B, 7) joint positions."""
+        return torch.as_tensor(self._state[:, 1:8].copy(), dtype=self.dtype, device=self.device)
+
+    @property
+    def qd(self) -> torch.Tensor:
+        """(B, 7) joint velocities."""
+        return torch.as_tensor(self._state[:, 8:15].copy(), dtype=self.dtype, device=self.device)
+
+    def state(self) -> PlantState:
+        return PlantState(self.t, self.q, self.qd, self._last_tau.clone(), self._last_sat.clone())
+
+    def reset(self, q0: torch.Tensor | None = None, qd0: torch.Tensor | None = None) -> PlantState:
+        """Reset all robots to ``q0, qd0: (B, 7) or (7,)`` (default: the ``home`` keyframe, at rest), t = 0."""
+        B = self.batch_size
+        q = self._to_batch("q0", q0, self.kin.q_home.numpy())
+        qd = self._to_batch("qd0", qd0, np.zeros(7))
+        lo, hi = self.q_min.cpu().numpy(), self.q_max.cpu().numpy()
+        bad = np.nonzero(((q < lo) | (q > hi)).any(-1))[0]
+        if len(bad):
+            raise ValueError(f"q0: robots {bad[:8].tolist()} start outside the joint limits [{lo.round(4).tolist()}, {hi.round(4).tolist()}]")
+        for b in range(B):
+            d = self.datas[b]
+            mujoco.mj_resetData(self.models[b], d)
+            d.qpos[:] = q[b]
+            d.qvel[:] = qd[b]
+            mujoco.mj_forward(self.models[b], d)
+            mujoco.mj_getState(self.models[b], d, self._state[b], _STATE_SPEC)
+        self._last_tau.zero_()
+        self._last_sat.zero_()
+        return self.state()
+
+    def _to_batch(self, name: str, x, default: np.ndarray) -> np.ndarray:
+        if x is None:
+            return np.tile(default, (self.batch_size, 1))
+        check_tensor(name, x, (7,))
+        check_finite(name, x)
+        x = x.detach().to("cpu", torch.float64).numpy()
+        if x.ndim == 1:
+            x = np.tile(x, (self.batch_size, 1))
+        if x.shape != (self.batch_size, 7):
+            raise ValueError(f"{name}: expected shape ({self.batch_size}, 7) or (7,), got {tuple(x.shape)}")
+        return x
+
+    # ------------------------------------------------------------------ stepping
+    def tcp_wrench_to_xfrc(self, q: torch.Tensor, wrench: torch.Tensor) -> torch.Tensor:
+        """Body wrench (B, 6) [force; moment about the body COM] equal to ``wrench`` acting at the TCP."""
+        frames = self.kin.joint_frames(q)
+        c = self.kin._const(q)
+        T_tcp = frames[..., -1, :, :] @ c["T_tail"]
+        T_body = frames[..., -1, :, :] @ torch.as_tensor(self.kin._T_sitebody_in_last, dtype=q.dtype)
+        com = T_body[..., :3, 3] + (T_body[..., :3, :3] @ self._ipos_wrench_body.to(q.dtype))
+        f = wrench[..., :3]
+        moment = torch.linalg.cross(T_tcp[..., :3, 3] - com, f, dim=-1)
+        if wrench.shape[-1] == 6:
+            moment = moment + wrench[..., 3:]
+        return torch.cat([f, moment], -1)
+
+    def step(self, tau: torch.Tensor, wrench: torch.Tensor | None = None, n_steps: int = 1) -> PlantState:
+        """Advance all robots ``n_steps`` timesteps holding ``tau: (B, 7)`` and ``wrench: (B, 3|6)`` (world frame)."""
+        B = self.batch_size
+        check_tensor("tau", tau, (7,))
+        if tau.shape != (B, 7):
+            raise ValueError(f"tau: expected shape ({B}, 7), got {tuple(tau.shape)}")
+        check_finite("tau", tau)
+        if wrench is not None:
+            check_tensor("wrench", wrench, (None,))
+            if wrench.shape not in ((B, 3), (B, 6)):
+                raise ValueError(f"wrench: expected shape ({B}, 3) or ({B}, 6), got {tuple(wrench.shape)}")
+            check_finite("wrench", wrench)
+        if not isinstance(n_steps, int) or n_steps < 1:
+            raise ValueError(f"n_steps: expected a positive integer, got {n_steps!r}")
+        lim = self.torque_limit.to(tau.device, tau.dtype)
+        sat = tau.abs() > lim
+        tau_c = torch.maximum(torch.minimum(tau, lim), -lim)
+        self._ctrl[:, 0, :7] = tau_c.detach().to("cpu", torch.float64).numpy()
+        xf = self._ctrl[:, 0, self._xfrc_off : self._xfrc_off + 6]
+        if wrench is None:
+            xf[:] = 0.0
+        for k in range(n_steps):
+            if wrench is not None:
+                q = torch.as_tensor(self._state[:, 1:8], dtype=torch.float64)
+                xf[:] = self.tcp_wrench_to_xfrc(q, wrench.detach().to("cpu", torch.float64)).numpy()
+                self._ctrl[:, 0, self._xfrc_off : self._xfrc_off + 6] = xf
+            new = self._advance()
+            self._check(new)
+            self._state[:] = new
+        self._last_tau = tau_c.detach().to(self.device, self.dtype)
+        self._last_sat = sat.to(self.device)
+        return self.state()
+
+    def _advance(self) -> np.ndarray:
+        if self._use_rollout:
+            for d in self._thread_datas:
+                _clear_warnings(d)
+            self._rollout.rollout(
+                self.models, self._thread_datas, self._state, self._ctrl,
+                control_spec=_CTRL_SPEC, nstep=1, state=self._out, skip_checks=True,
+            )
+            self._warned = [b for b, d in enumerate(self._thread_datas) if _has_warning(d)]
+            return self._out[:, 0].copy()
+        new = np.empty_like(self._state)
+        self._warned = []
+        for b in range(self.batch_size):
+            m, d = self.models[b], self.datas[b]
+            mujoco.mj_setState(m, d, self._state[b], _STATE_SPEC)
+            d.ctrl[:] = self._ctrl[b, 0, :7]
+            d.xfrc_applied[self._wrench_body] = self._ctrl[b, 0, self._xfrc_off : self._xfrc_off + 6]
+            _clear_warnings(d)
+            mujoco.mj_step(m, d)
+            if _has_warning(d):
+                self._warned.append(b)
+            mujoco.mj_getState(m, d, new[b], _STATE_SPEC)
+        return new
+
+    def _check(self, new: np.ndarray) -> None:
+        finite = np.isfinite(new).all(-1)
+        fast = np.abs(new[:, 8:15]).max(-1) > self.max_qvel
+        jumped = np.abs(new[:, 0] - (self._state[:, 0] + self.dt)) > 1e-9
+        bad = np.nonzero(~finite | fast | jumped)[0]
+        if len(bad) or self._warned:
+            where = f"robots {bad[:8].tolist()}" if len(bad) else (
+                "a robot of the batch (MuJoCo warning in a rollout thread)" if self._use_rollout else f"robots {self._warned[:8]}")
+            why = "NaN/inf state" if (~finite).any() else f"|qd| > {self.max_qvel} rad/s" if fast.any() else "MuJoCo instability warning (auto-reset)"
+            raise SimulationDiverged(f"simulation diverged at t = {self.t:.4f} s in {where}: {why}")
+
+    def close(self) -> None:
+        if self._rollout is not None:
+            self._rollout.close()
+            self._rollout = None
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown: nothing left to free
+            pass
+
+    def __enter__(self) -> "MujocoPlant":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+_BAD_WARNINGS = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADCTRL)]
+
+
+def _clear_warnings(d: mujoco.MjData) -> None:
+    for i in _BAD_WARNINGS:
+        d.warning[i].number = 0
+
+
+def _has_warning(d: mujoco.MjData) -> bool:
+    return any(d.warning[i].number > 0 for i in _BAD_WARNINGS)
