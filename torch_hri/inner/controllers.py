@@ -1,0 +1,381 @@
+"""Inner-loop joint controllers: ABLF + RBFNN (eq. 46), its baselines and the model-based oracle.
+
+Forward contract (every controller here, n joints, m = robot.force_dim)::
+
+    tau, diag = controller(q, qd, q_r, qd_r, qdd_r, f)
+        q, qd            : (B, n)  measured joint position / velocity (any leading batch dims)
+        q_r, qd_r, qdd_r : (B, n)  reference and its first two derivatives
+        f                : (B, m)  measured end-effector force (eq. 1: M q̈ + C q̇ + G = τ + Jᵀ f)
+        tau              : (B, n)  joint torque (after the optional saturation)
+        diag             : Dict[str, Tensor] with at least
+            "z1" (B, n) = q − q_r, "z2" (B, n) = q̇ − α, "alpha", "alpha_dot" (B, n),
+            "V1" (B,), "margin" (B,) distance of z1 to the nearest bound [rad], "inside" (B,) bool,
+            "nn_out" (B, n) = ŴᵀS(Z) (zeros without a network), "tau_clipped" (B, n),
+            and for NN controllers "S" (B, G, l) = S(Z).
+
+    controller.adapt(diag, dt)   # explicit adaptive-law step, eq. 48: Ŵ ← Ŵ + dt Ŵ̇(S, z2)
+    controller.reset(batch_shape) # Ŵ ← 0 (per-robot weights of shape (*batch_shape, G, l, k))
+
+The sampled-data loop (torch_hri.sim.rollout) calls ``forward`` at t_k, holds τ over the step and
+then calls ``adapt(diag, dt)``. ``adapt`` is a no-op for controllers without a network and for a
+frozen network (``RBFCompensator(adapt=False)``).
+
+Robot models are injected: ABLF / adaptive-NN / PD need a ``KinematicModel`` (``jacobian``), the
+oracle a ``DynamicModel``. Gains are per joint: k_i (n,), K2 = diag(K2) given as (n,); both are
+kept positive by the parametrisation gain = exp(log_gain) (``log_k_i``, ``log_K2`` are
+``nn.Parameter`` with ``requires_grad=False`` until a trainer switches them on).
+
+``validate=True`` (default) checks shapes, dtypes, devices, NaN/inf and that z1 lies inside the
+barrier, raising before any state changes; benchmarks and the rollout's inner steps turn it off.
+"""
+
+from __future__ import annotations
+
+from typing import Dict, Optional, Sequence
+
+import torch
+from torch import nn
+
+from ..robots.base import DynamicModel, KinematicModel
+from ..validation import check_finite, check_tensor
+from .barrier import AsymmetricBarrier
+from .rbf import RBFCompensator
+from .saturation import TorqueSaturation
+
+__all__ = [
+    "InnerController",
+    "ABLFController",
+    "PDController",
+    "AdaptiveNNController",
+    "ModelBasedABLF",
+    "PINV_MODES",
+    "jacobian_transpose_times",
+]
+
+#: How (z2ᵀ)⁺ is formed (NOTES §2.4): damped z2/(‖z2‖²+ε²) (default), exact Moore–Penrose
+#: z2/‖z2‖² (0 for ‖z2‖ ≤ ε), or "substitute": the cross term (z2ᵀ)⁺(cᵀz2) replaced by c.
+PINV_MODES = ("damped", "exact", "substitute")
+
+Diag = Dict[str, torch.Tensor]
+
+
+def jacobian_transpose_times(robot: KinematicModel, q: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
+    """Jᵀ(q) f: (..., n) for f: (..., m); uses the robot's fused method when it has one."""
+    fused = getattr(robot, "jacobian_transpose_times", None)
+    if fused is not None:
+        return fused(q, f)
+    return (f.unsqueeze(-2) @ robot.jacobian(q)).squeeze(-2)
+
+
+def _per_joint(name: str, x, n: int, dtype, positive: bool = True) -> torch.Tensor:
+    t = torch.as_tensor(x, dtype=dtype).clone()
+    if t.dim() == 0:
+        t = t.expand(n).clone()
+    if t.shape != (n,):
+        raise ValueError(f"{name}: expected a scalar or shape ({n},), got {tuple(t.shape)}")
+    if not bool(torch.isfinite(t).all()) or (positive and not bool((t > 0).all())):
+        raise ValueError(f"{name}: must be finite{' and > 0' if positive else ''} per joint, got {t.tolist()}")
+    return t
+
+
+class InnerController(nn.Module):
+    """Base class: input checks, the forward contract above, no-op ``adapt``/``reset``."""
+
+    def __init__(self, robot: KinematicModel, barrier: Optional[AsymmetricBarrier], torque_limit=None,
+                 validate: bool = True, dtype: torch.dtype = torch.float64) -> None:
+        super().__init__()
+        for attr in ("n_dof", "force_dim", "jacobian"):
+            if not hasattr(robot, attr):
+                raise TypeError(f"robot: must implement KinematicModel (missing '{attr}'), got {type(robot).__name__}")
+        self.robot = robot
+        self.n_dof = int(robot.n_dof)
+        self.force_dim = int(robot.force_dim)
+        if barrier is not None and barrier.n_dof != self.n_dof:
+            raise ValueError(f"barrier: has {barrier.n_dof} joints but the robot has {self.n_dof}")
+        self.barrier = barrier
+        self.saturation = None if torque_limit is None else TorqueSaturation(torque_limit, self.n_dof, dtype)
+        self.validate = validate
+        self.requires_inside = False  # True for the barrier controllers: the law is undefined outside
+        self.register_buffer("_ref", torch.zeros((), dtype=dtype))  # carries dtype/device through .to()
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self._ref.dtype
+
+    @property
+    def device(self) -> torch.device:
+        return self._ref.device
+
+    def check_inputs(self, q, qd, q_r, qd_r, qdd_r, f) -> None:
+        """Shapes (..., n) / (..., m), dtype/device of the controller, finite values, z1 inside."""
+        n, m = self.n_dof, self.force_dim
+        dt, dev = self.dtype, self.device
+        for name, x, size in (("q", q, n), ("qd", qd, n), ("q_r", q_r, n), ("qd_r", qd_r, n), ("qdd_r", qdd_r, n),
+                              ("f", f, m)):
+            check_tensor(name, x, (size,), dtype=dt, device=dev)
+            check_finite(name, x)
+        shapes = {q.shape[:-1], qd.shape[:-1], q_r.shape[:-1], qd_r.shape[:-1], qdd_r.shape[:-1], f.shape[:-1]}
+        try:
+            torch.broadcast_shapes(*shapes)
+        except RuntimeError:
+            raise ValueError(f"q, qd, q_r, qd_r, qdd_r, f: batch shapes {sorted(shapes)} do not broadcast") from None
+        if self.requires_inside and self.barrier is not None:
+            self.barrier.check_inside(q - q_r, q_r, what="q - q_r")
+
+    def _finish(self, tau: torch.Tensor, diag: Diag) -> tuple[torch.Tensor, Diag]:
+        if self.saturation is not None:
+            tau, clipped = self.saturation(tau)
+        else:
+            clipped = torch.zeros_like(tau)
+        diag["tau_clipped"] = clipped
+        return tau, diag
+
+    def _barrier_diag(self, z1: torch.Tensor, q_r: torch.Tensor, diag: Diag) -> None:
+        if self.barrier is None:
+            return
+        diag["V1"] = self.barrier.value(z1, q_r)
+        diag["margin"] = self.barrier.margin(z1, q_r)
+        diag["inside"] = self.barrier.inside(z1, q_r)
+
+    def adapt(self, diag: Diag, dt: float) -> None:
+        """Adaptive-law step over one sample (eq. 48); no-op without a network."""
+
+    def reset(self, batch_shape: Sequence[int] = ()) -> None:
+        """Reset internal state (Ŵ ← 0); no-op without a network."""
+
+
+class _GainsMixin:
+    def _init_gains(self, k_i, K2, dtype):
+        n = self.n_dof
+        self.log_k_i = nn.Parameter(torch.log(_per_joint("k_i", k_i, n, dtype)), requires_grad=False)
+        self.log_K2 = nn.Parameter(torch.log(_per_joint("K2", K2, n, dtype)), requires_grad=False)
+
+    @property
+    def k_i(self) -> torch.Tensor:
+        return torch.exp(self.log_k_i)
+
+    @property
+    def K2(self) -> torch.Tensor:
+        return torch.exp(self.log_K2)
+
+
+def _ablf_core(barrier: AsymmetricBarrier, k: torch.Tensor, q, qd, q_r, qd_r, qdd_r):
+    """Eqs 35–36 with analytic α̇ and the barrier terms of (46).
+
+    Returns z1, z2, α, α̇, c (∂V1/∂z1), s = Σ k_i z1^{2p}/(κ^{2p} − z1^{2p}) (..., 1), den = κ^{2p} − z1^{2p}.
+    T_i = k_i (k_ai + z1i)(k_bi − z1i) z1i; ∂T_i/∂z1i = k_i (k_a k_b + 2 (k_b − k_a) z1 − 3 z1²).
+    """
+    ka, kb = barrier.bounds(q_r)
+    z1 = q - q_r
+    a = ka + z1
+    b = kb - z1
+    kab = k * a * b
+    T = kab * z1
+    dT = kab + k * (b - a) * z1
+    Tdot = dT * (qd - qd_r)
+    if barrier.time_varying:
+        # eq. 39 bounds move with q_r: k̇_a = q̇_r, k̇_b = −q̇_r
+        kad, kbd = barrier.bound_rates(qd_r)
+        Tdot = Tdot + k * z1 * (b * kad + a * kbd)
+    alpha = qd_r - T
+    alpha_dot = qdd_r - Tdot
+    z2 = qd - alpha
+    kappa = torch.where(z1 > 0, kb, ka)
+    if barrier.p == 1:
+        zp, kp, zodd = z1 * z1, kappa * kappa, z1
+    else:
+        zp, kp, zodd = z1 ** (2 * barrier.p), kappa ** (2 * barrier.p), z1 ** (2 * barrier.p - 1)
+    den = kp - zp
+    c = zodd / den
+    s = (k * zp / den).sum(-1, keepdim=True)
+    return z1, z2, alpha, alpha_dot, c, s, den, kp, torch.minimum(a, b)
+
+
+def _pinv_terms(mode: str, eps: float, z2: torch.Tensor, c: torch.Tensor, s: Optional[torch.Tensor]) -> torch.Tensor:
+    """−(z2ᵀ)⁺ s − (z2ᵀ)⁺ (cᵀ z2) of eq. 46 (s=None drops the first term, as in eq. 44)."""
+    n2 = (z2 * z2).sum(-1, keepdim=True)
+    cz = (c * z2).sum(-1, keepdim=True)
+    if mode == "damped":
+        P = z2 / (n2 + eps * eps)
+    else:
+        safe = n2 > eps * eps
+        P = torch.where(safe, z2 / torch.where(safe, n2, torch.ones_like(n2)), torch.zeros_like(z2))
+    if mode == "substitute":
+        return -c if s is None else -P * s - c
+    return -P * (cz if s is None else s + cz)
+
+
+class ABLFController(_GainsMixin, InnerController):
+    """ABLF + RBFNN law, eq. 46 (NOTES §2.3)::
+
+        τ = −(z2ᵀ)⁺ s − (z2ᵀ)⁺ (cᵀ z2) − K2 z2 − ŴᵀS(Z) − Jᵀ f
+
+    with the damped (z2ᵀ)⁺ = z2/(‖z2‖² + ε²), ε = 1e-3 by default (bounded by 1/(2ε); for
+    ‖z2‖ ≲ ε the cancellation in V̇ is only approximate). ``compensator=None`` is the ABLF without
+    the network ("ablf_no_nn"); a frozen compensator gives "ablf_frozen_nn".
+
+    Args:
+        robot: KinematicModel (jacobian for Jᵀ f).
+        barrier: AsymmetricBarrier with per-joint k_a, k_b (paper: 1.0, 1.2), p.
+        k_i: (n,) or scalar (paper 50). K2: diagonal (n,) or scalar (paper 3).
+        compensator: RBFCompensator or None.
+        pinv: one of PINV_MODES; eps: ε of the damped / thresholded inverse.
+        torque_limit: optional per-joint |τ| limit (n,).
+    """
+
+    def __init__(self, robot: KinematicModel, barrier: AsymmetricBarrier, k_i=50.0, K2=3.0,
+                 compensator: Optional[RBFCompensator] = None, pinv: str = "damped", eps: float = 1e-3,
+                 torque_limit=None, validate: bool = True, dtype: torch.dtype = torch.float64) -> None:
+        super().__init__(robot, barrier, torque_limit, validate, dtype)
+        if pinv not in PINV_MODES:
+            raise ValueError(f"pinv: expected one of {PINV_MODES}, got {pinv!r}")
+        if not eps > 0:
+            raise ValueError(f"eps: must be > 0, got {eps}")
+        if compensator is not None and compensator.n_dof != self.n_dof:
+            raise ValueError(f"compensator: has {compensator.n_dof} joints but the robot has {self.n_dof}")
+        self._init_gains(k_i, K2, dtype)
+        self.compensator = compensator
+        self.pinv, self.eps = pinv, float(eps)
+        self.requires_inside = True
+
+    def forward(self, q, qd, q_r, qd_r, qdd_r, f) -> tuple[torch.Tensor, Diag]:
+        """τ of eq. 46 and diagnostics; shapes in the module docstring."""
+        if self.validate:
+            self.check_inputs(q, qd, q_r, qd_r, qdd_r, f)
+        k = torch.exp(self.log_k_i)
+        z1, z2, alpha, alpha_dot, c, s, den, kp, gap = _ablf_core(self.barrier, k, q, qd, q_r, qd_r, qdd_r)
+        tau = _pinv_terms(self.pinv, self.eps, z2, c, s) - torch.exp(self.log_K2) * z2
+        tau = tau - jacobian_transpose_times(self.robot, q, f)
+        diag: Diag = {"z1": z1, "z2": z2, "alpha": alpha, "alpha_dot": alpha_dot}
+        if self.compensator is not None:
+            sig = {"q": q, "qd": qd, "alpha": alpha, "alpha_dot": alpha_dot, "q_r": q_r, "qd_r": qd_r, "qdd_r": qdd_r}
+            nn_out, S = self.compensator(sig)
+            tau = tau - nn_out
+            diag["S"] = S
+        else:
+            nn_out = torch.zeros_like(tau)
+        diag["nn_out"] = nn_out
+        diag["V1"] = (torch.log(kp / den)).sum(-1) / (2 * self.barrier.p)
+        diag["margin"] = gap.amin(-1)
+        diag["inside"] = (gap > 0).all(-1)
+        return self._finish(tau, diag)
+
+    def adapt(self, diag: Diag, dt: float) -> None:
+        if self.compensator is not None:
+            self.compensator.step(diag["S"], diag["z2"], dt)
+
+    def reset(self, batch_shape: Sequence[int] = ()) -> None:
+        if self.compensator is not None:
+            self.compensator.reset(batch_shape)
+
+
+class AdaptiveNNController(_GainsMixin, InnerController):
+    """Barrier-free adaptive NN comparator (our stand-in for the paper's ref. [33], NOTES §2.2)::
+
+        α = q̇_r − k z1,  z2 = q̇ − α,  τ = −z1 − K2 z2 − ŴᵀS(Z) − Jᵀ f
+
+    same network and adaptive law as the ABLF. ``k_i`` here is the linear gain k (n,), default 50
+    (the ABLF's k_i). The barrier, if given, is only used for the margin diagnostics.
+    """
+
+    def __init__(self, robot: KinematicModel, compensator: Optional[RBFCompensator], k_i=50.0, K2=3.0,
+                 barrier: Optional[AsymmetricBarrier] = None, torque_limit=None, validate: bool = True,
+                 dtype: torch.dtype = torch.float64) -> None:
+        super().__init__(robot, barrier, torque_limit, validate, dtype)
+        if compensator is not None and compensator.n_dof != self.n_dof:
+            raise ValueError(f"compensator: has {compensator.n_dof} joints but the robot has {self.n_dof}")
+        self._init_gains(k_i, K2, dtype)
+        self.compensator = compensator
+
+    def forward(self, q, qd, q_r, qd_r, qdd_r, f) -> tuple[torch.Tensor, Diag]:
+        if self.validate:
+            self.check_inputs(q, qd, q_r, qd_r, qdd_r, f)
+        k = torch.exp(self.log_k_i)
+        z1 = q - q_r
+        alpha = qd_r - k * z1
+        alpha_dot = qdd_r - k * (qd - qd_r)
+        z2 = qd - alpha
+        tau = -z1 - torch.exp(self.log_K2) * z2 - jacobian_transpose_times(self.robot, q, f)
+        diag: Diag = {"z1": z1, "z2": z2, "alpha": alpha, "alpha_dot": alpha_dot}
+        if self.compensator is not None:
+            sig = {"q": q, "qd": qd, "alpha": alpha, "alpha_dot": alpha_dot, "q_r": q_r, "qd_r": qd_r, "qdd_r": qdd_r}
+            nn_out, S = self.compensator(sig)
+            tau = tau - nn_out
+            diag["S"] = S
+        else:
+            nn_out = torch.zeros_like(tau)
+        diag["nn_out"] = nn_out
+        self._barrier_diag(z1, q_r, diag)
+        return self._finish(tau, diag)
+
+    def adapt(self, diag: Diag, dt: float) -> None:
+        if self.compensator is not None:
+            self.compensator.step(diag["S"], diag["z2"], dt)
+
+    def reset(self, batch_shape: Sequence[int] = ()) -> None:
+        if self.compensator is not None:
+            self.compensator.reset(batch_shape)
+
+
+class PDController(InnerController):
+    """The paper's PD baseline (Sec. 4.1): τ = −K_p (q − q_r) − K_d (q̇ − q̇_r).
+
+    Paper gains K_p = diag(50, 30), K_d = diag(30, 3). No force compensation. Diagnostics report
+    z2 = q̇ − q̇_r (α = q̇_r) and, if a barrier is given, the margin to its bounds.
+    """
+
+    def __init__(self, robot: KinematicModel, Kp=(50.0, 30.0), Kd=(30.0, 3.0),
+                 barrier: Optional[AsymmetricBarrier] = None, torque_limit=None, validate: bool = True,
+                 dtype: torch.dtype = torch.float64) -> None:
+        super().__init__(robot, barrier, torque_limit, validate, dtype)
+        self.register_buffer("Kp", _per_joint("Kp", Kp, self.n_dof, dtype))
+        self.register_buffer("Kd", _per_joint("Kd", Kd, self.n_dof, dtype))
+
+    def forward(self, q, qd, q_r, qd_r, qdd_r, f) -> tuple[torch.Tensor, Diag]:
+        if self.validate:
+            self.check_inputs(q, qd, q_r, qd_r, qdd_r, f)
+        z1 = q - q_r
+        ed = qd - qd_r
+        tau = -self.Kp * z1 - self.Kd * ed
+        diag: Diag = {"z1": z1, "z2": ed, "alpha": qd_r, "alpha_dot": qdd_r, "nn_out": torch.zeros_like(tau)}
+        self._barrier_diag(z1, q_r, diag)
+        return self._finish(tau, diag)
+
+
+class ModelBasedABLF(_GainsMixin, InnerController):
+    """Model-based ABLF law, eq. 44, with the true M, C, G (an oracle)::
+
+        τ0 = −Jᵀ f + C α + G + M α̇ − K2 z2 − (z2ᵀ)⁺ (cᵀ z2)
+
+    ``include_s=True`` adds eq. 46's −(z2ᵀ)⁺ s term. ``robot`` must implement DynamicModel.
+    """
+
+    def __init__(self, robot: DynamicModel, barrier: AsymmetricBarrier, k_i=50.0, K2=3.0, pinv: str = "damped",
+                 eps: float = 1e-3, include_s: bool = False, torque_limit=None, validate: bool = True,
+                 dtype: torch.dtype = torch.float64) -> None:
+        super().__init__(robot, barrier, torque_limit, validate, dtype)
+        for attr in ("mass_matrix", "coriolis", "gravity"):
+            if not callable(getattr(robot, attr, None)):
+                raise TypeError(f"robot: the oracle needs a DynamicModel (missing method '{attr}')")
+        if pinv not in PINV_MODES:
+            raise ValueError(f"pinv: expected one of {PINV_MODES}, got {pinv!r}")
+        self._init_gains(k_i, K2, dtype)
+        self.pinv, self.eps, self.include_s = pinv, float(eps), include_s
+        self.requires_inside = True
+
+    def forward(self, q, qd, q_r, qd_r, qdd_r, f) -> tuple[torch.Tensor, Diag]:
+        if self.validate:
+            self.check_inputs(q, qd, q_r, qd_r, qdd_r, f)
+        k = torch.exp(self.log_k_i)
+        z1, z2, alpha, alpha_dot, c, s, den, kp, gap = _ablf_core(self.barrier, k, q, qd, q_r, qd_r, qdd_r)
+        M = self.robot.mass_matrix(q)
+        C = self.robot.coriolis(q, qd)
+        model = (C @ alpha.unsqueeze(-1) + M @ alpha_dot.unsqueeze(-1)).squeeze(-1) + self.robot.gravity(q)
+        tau = model - torch.exp(self.log_K2) * z2 - jacobian_transpose_times(self.robot, q, f)
+        tau = tau + _pinv_terms(self.pinv, self.eps, z2, c, s if self.include_s else None)
+        diag: Diag = {"z1": z1, "z2": z2, "alpha": alpha, "alpha_dot": alpha_dot, "nn_out": torch.zeros_like(tau),
+                      "model_terms": model}
+        diag["V1"] = (torch.log(kp / den)).sum(-1) / (2 * self.barrier.p)
+        diag["margin"] = gap.amin(-1)
+        diag["inside"] = (gap > 0).all(-1)
+        return self._finish(tau, diag)

@@ -1,0 +1,358 @@
+"""Gaussian RBF network and the adaptive compensator ŴᵀS(Z) of eqs 46–48.
+
+Networks come in *groups*: one group is one network with its own input normalisation and
+weights. Two layouts share the code:
+
+* ``"single"``  — one network on the full ``Z ∈ R^{s·n}`` (the paper's 2-DOF setting:
+  Z = [q, q̇, α, α̇] ∈ R^8, 2^8 corner nodes), weights ``Ŵ: (l, n)``; stored as G = 1, k = n.
+* ``"per_joint"`` — one network per joint on ``[q_i, q̇_i, α_i, α̇_i]`` (the paper's Panda
+  setting, 2^4 = 16 nodes per joint, Γ_i = 200 I_16); stored as G = n, k = 1.
+
+Basis (NOTES §2.5), with the normalised input ``u = (Z − offset) / scale``::
+
+    S_j(Z) = exp(−‖u − c_j‖² / (2 v))          v = "variance" (paper: 0.5)
+
+Adaptive law, e-modification (eq. 48 read per NOTES §2.5; σ-modification optional)::
+
+    Ŵ̇_i = Γ_i (S(Z) z2i − σ_i |z2i| Ŵ_i)     (e)      Ŵ̇_i = Γ_i (S(Z) z2i − σ_i Ŵ_i)   (sigma)
+
+Ŵ is per-robot state ``(*B, G, l, k)`` (before the first step: ``(G, l, k)``, broadcast over the
+batch); :meth:`RBFCompensator.step` replaces it out-of-place so rollouts stay differentiable.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from typing import Optional, Sequence
+
+import torch
+from torch import nn
+
+__all__ = [
+    "GaussianRBF",
+    "RBFCompensator",
+    "corner_centres",
+    "grid_centres",
+    "INPUT_MODES",
+    "LAYOUTS",
+    "CENTRE_LAYOUTS",
+    "LEAKAGES",
+]
+
+#: Which signals make up Z (each an (..., n) tensor). "paper" is eq. 46's Z = [q, q̇, α, α̇].
+INPUT_MODES: dict[str, tuple[str, ...]] = {
+    "paper": ("q", "qd", "alpha", "alpha_dot"),
+    "reference": ("q_r", "qd_r", "qdd_r"),
+    "state_reference": ("q", "qd", "q_r", "qd_r", "qdd_r"),
+    "state": ("q", "qd"),
+}
+LAYOUTS = ("single", "per_joint")
+CENTRE_LAYOUTS = ("corners", "grid", "given")
+LEAKAGES = ("e", "sigma", "none")
+
+
+def corner_centres(d: int, dtype=torch.float64) -> torch.Tensor:
+    """The 2^d corners {−1, +1}^d of [−1, 1]^d (the paper's layout): (2^d, d)."""
+    return grid_centres(d, 2, dtype)
+
+
+def grid_centres(d: int, points: int, dtype=torch.float64) -> torch.Tensor:
+    """A regular grid of ``points`` per dimension over [−1, 1]^d: (points^d, d)."""
+    if points < 2:
+        raise ValueError(f"grid points: need >= 2 per dimension, got {points}")
+    if points**d > 200_000:
+        raise ValueError(f"grid: {points}^{d} = {points**d} nodes is too many; use per_joint layout or fewer points")
+    axis = torch.linspace(-1.0, 1.0, points, dtype=dtype)
+    return torch.tensor(list(itertools.product(axis.tolist(), repeat=d)), dtype=dtype)
+
+
+class GaussianRBF(nn.Module):
+    """Gaussian basis S(Z) for G groups sharing one centre set in normalised coordinates.
+
+    Args:
+        in_dim: d, input dimension of one group.
+        groups: G, number of networks (1 for "single", n for "per_joint").
+        centres: "corners", "grid" or a given tensor ``(l, d)`` (normalised coordinates).
+        grid_points: points per dimension for "grid".
+        variance: v in exp(−‖u − c‖²/(2v)); scalar or ``(G,)``. Kept positive as exp(log v).
+        offset, scale: input normalisation u = (Z − offset)/scale; scalar, ``(d,)`` or ``(G, d)``;
+            scale kept positive as exp(log scale). Defaults 0 and 1 (the paper: no normalisation).
+
+    ``forward(Z: (..., G, d)) -> S: (..., G, l)``. ``log_variance`` and ``log_scale`` are
+    parameters (``requires_grad=False`` until a trainer switches them on); ``offset`` too.
+    """
+
+    def __init__(
+        self,
+        in_dim: int,
+        groups: int = 1,
+        centres: str | torch.Tensor = "corners",
+        grid_points: int = 3,
+        variance: float | Sequence[float] | torch.Tensor = 0.5,
+        offset: float | Sequence | torch.Tensor = 0.0,
+        scale: float | Sequence | torch.Tensor = 1.0,
+        dtype: torch.dtype = torch.float64,
+    ) -> None:
+        super().__init__()
+        if in_dim < 1 or groups < 1:
+            raise ValueError(f"GaussianRBF: in_dim and groups must be >= 1, got {in_dim}, {groups}")
+        if isinstance(centres, str):
+            if centres == "corners":
+                c = corner_centres(in_dim, dtype)
+            elif centres == "grid":
+                c = grid_centres(in_dim, grid_points, dtype)
+            else:
+                raise ValueError(f"centres: expected one of {CENTRE_LAYOUTS} or a (l, {in_dim}) tensor, got {centres!r}")
+            self.centre_layout = centres
+        else:
+            c = torch.as_tensor(centres, dtype=dtype)
+            if c.dim() != 2 or c.shape[1] != in_dim:
+                raise ValueError(f"centres: expected shape (l, {in_dim}), got {tuple(c.shape)}")
+            self.centre_layout = "given"
+        self.in_dim, self.groups = in_dim, groups
+        self.register_buffer("centres", c.clone())
+        self.register_buffer("centres_sq", (c * c).sum(-1))
+        var = torch.as_tensor(variance, dtype=dtype)
+        if not bool((var > 0).all()):
+            raise ValueError(f"variance: must be > 0, got {var.tolist()}")
+        self.log_variance = nn.Parameter(torch.log(var).expand(groups).clone(), requires_grad=False)
+        self.offset = nn.Parameter(self._gd("offset", offset, dtype), requires_grad=False)
+        sc = self._gd("scale", scale, dtype)
+        if not bool((sc > 0).all()):
+            raise ValueError(f"scale: must be > 0, got {sc.tolist()}")
+        self.log_scale = nn.Parameter(torch.log(sc), requires_grad=False)
+
+    def _gd(self, name: str, x, dtype) -> torch.Tensor:
+        t = torch.as_tensor(x, dtype=dtype)
+        G, d = self.groups, self.in_dim
+        if t.dim() == 0 or t.shape == (d,) or t.shape == (G, d):
+            return torch.broadcast_to(t, (G, d)).clone()
+        raise ValueError(f"{name}: expected a scalar, ({d},) or ({G}, {d}), got shape {tuple(t.shape)}")
+
+    @property
+    def num_nodes(self) -> int:
+        return self.centres.shape[0]
+
+    @property
+    def variance(self) -> torch.Tensor:
+        return torch.exp(self.log_variance)
+
+    @property
+    def scale(self) -> torch.Tensor:
+        return torch.exp(self.log_scale)
+
+    def set_normalisation(self, offset, scale) -> None:
+        """Replace offset/scale (scalar, (d,) or (G, d)); scale must be > 0."""
+        dt = self.offset.dtype
+        off, sc = self._gd("offset", offset, dt), self._gd("scale", scale, dt)
+        if not bool((sc > 0).all()):
+            raise ValueError(f"scale: must be > 0, got {sc.tolist()}")
+        with torch.no_grad():  # editing parameters in place, not part of any forward math
+            self.offset.copy_(off.to(self.offset.device))
+            self.log_scale.copy_(torch.log(sc).to(self.log_scale.device))
+
+    def forward(self, Z: torch.Tensor) -> torch.Tensor:
+        """S(Z): (..., G, l) for Z: (..., G, d)."""
+        u = (Z - self.offset) * torch.exp(-self.log_scale)
+        # ‖u − c‖² = ‖u‖² − 2 uᵀc + ‖c‖²: one matmul instead of an (..., G, l, d) difference tensor.
+        d2 = (u * u).sum(-1, keepdim=True) - 2.0 * (u @ self.centres.t()) + self.centres_sq
+        return torch.exp(-d2.clamp_min(0.0) * (0.5 * torch.exp(-self.log_variance)).unsqueeze(-1))
+
+
+class RBFCompensator(nn.Module):
+    """Adaptive RBF compensator: output ŴᵀS(Z) (eq. 46) and the update law (eq. 48).
+
+    Args:
+        n_dof: n joints.
+        layout: "single" (one network on Z ∈ R^{s n}) or "per_joint" (n networks on R^s).
+        inputs: key of :data:`INPUT_MODES` choosing which signals build Z (default "paper").
+        centres, grid_points, variance, offset, scale: see :class:`GaussianRBF`. ``offset`` /
+            ``scale`` may also be given per signal, shape (s,), and are expanded to the layout.
+        gamma: Γ_i = gamma_i I, scalar or (n,) (paper 2-DOF: 100).
+        sigma: leakage σ_i, scalar or (n,) (paper: 0.2).
+        leakage: "e" (e-modification, default), "sigma" (σ-modification) or "none".
+        adapt: False freezes Ŵ (``step`` is then a no-op), e.g. for a pre-trained network.
+
+    The forward contract: ``forward(signals) -> (out: (..., n), S: (..., G, l))`` where
+    ``signals`` maps the names in the input mode to (..., n) tensors. ``step(S, z2, dt)``
+    advances Ŵ by explicit Euler over one sample of length ``dt``.
+    """
+
+    def __init__(
+        self,
+        n_dof: int,
+        layout: str = "single",
+        inputs: str = "paper",
+        centres: str | torch.Tensor = "corners",
+        grid_points: int = 3,
+        variance: float | Sequence[float] | torch.Tensor = 0.5,
+        offset: float | Sequence | torch.Tensor = 0.0,
+        scale: float | Sequence | torch.Tensor = 1.0,
+        gamma: float | Sequence[float] | torch.Tensor = 100.0,
+        sigma: float | Sequence[float] | torch.Tensor = 0.2,
+        leakage: str = "e",
+        adapt: bool = True,
+        dtype: torch.dtype = torch.float64,
+    ) -> None:
+        super().__init__()
+        if layout not in LAYOUTS:
+            raise ValueError(f"layout: expected one of {LAYOUTS}, got {layout!r}")
+        if inputs not in INPUT_MODES:
+            raise ValueError(f"inputs: expected one of {tuple(INPUT_MODES)}, got {inputs!r}")
+        if leakage not in LEAKAGES:
+            raise ValueError(f"leakage: expected one of {LEAKAGES}, got {leakage!r}")
+        self.n_dof, self.layout, self.inputs, self.leakage = n_dof, layout, inputs, leakage
+        self.signal_names = INPUT_MODES[inputs]
+        s = len(self.signal_names)
+        G, d, k = (1, s * n_dof, n_dof) if layout == "single" else (n_dof, s, 1)
+        self.G, self.k = G, k
+        offset, scale = self._per_signal(offset, s, dtype), self._per_signal(scale, s, dtype)
+        self.rbf = GaussianRBF(d, G, centres, grid_points, variance, offset, scale, dtype)
+        g = self._per_joint("gamma", gamma, dtype)
+        sg = self._per_joint("sigma", sigma, dtype, strict=False)
+        self.register_buffer("gamma", g.reshape(G, 1, k))
+        self.register_buffer("sigma", sg.reshape(G, 1, k))
+        self.adapt_enabled = bool(adapt)
+        self.register_buffer("W", torch.zeros(G, self.rbf.num_nodes, k, dtype=dtype))
+
+    # -- construction helpers ----------------------------------------------------------------
+    def _per_signal(self, x, s: int, dtype):
+        """Per-signal (s,) values expand to the group input layout; other shapes pass through."""
+        t = torch.as_tensor(x, dtype=dtype)
+        if t.dim() == 1 and t.shape[0] == s and self.layout == "single" and s != s * self.n_dof:
+            return t.repeat_interleave(self.n_dof)  # Z = [q(all joints), q̇(all joints), ...]
+        return t
+
+    def _per_joint(self, name, x, dtype, strict=True) -> torch.Tensor:
+        t = torch.as_tensor(x, dtype=dtype)
+        if t.dim() == 0:
+            t = t.expand(self.n_dof)
+        if t.shape != (self.n_dof,):
+            raise ValueError(f"{name}: expected a scalar or shape ({self.n_dof},), got {tuple(t.shape)}")
+        ok = (t > 0).all() if strict else (t >= 0).all()
+        if not bool(ok) or not bool(torch.isfinite(t).all()):
+            raise ValueError(f"{name}: must be {'> 0' if strict else '>= 0'} and finite, got {t.tolist()}")
+        return t.clone()
+
+    @property
+    def num_nodes(self) -> int:
+        return self.rbf.num_nodes
+
+    # -- network ------------------------------------------------------------------------------
+    def build_input(self, signals: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Z grouped for the layout: (..., G, d) from the (..., n) signals of the input mode."""
+        stack = torch.stack([signals[name] for name in self.signal_names], dim=-1)  # (..., n, s)
+        if self.layout == "per_joint":
+            return stack
+        # single: Z = [sig_1(all joints), sig_2(all joints), ...] as in eq. 46
+        return stack.transpose(-1, -2).reshape(stack.shape[:-2] + (1, -1))
+
+    def output(self, S: torch.Tensor, W: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """ŴᵀS: (..., n) from S: (..., G, l) and Ŵ: (*B, G, l, k) (default: the current state)."""
+        W = self.W if W is None else W
+        out = (S.unsqueeze(-2) @ W).squeeze(-2)  # (..., G, k)
+        return out.reshape(out.shape[:-2] + (self.n_dof,))
+
+    def forward(self, signals: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """(ŴᵀS(Z): (..., n), S: (..., G, l))."""
+        S = self.rbf(self.build_input(signals))
+        return self.output(S), S
+
+    # -- adaptive law (eq. 48) -------------------------------------------------------------------
+    def rate(self, S: torch.Tensor, z2: torch.Tensor, W: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """Ŵ̇ = Γ (S z2ᵀ − σ |z2| Ŵ) (e-mod) per group: (..., G, l, k). ``z2: (..., n)``."""
+        W = self.W if W is None else W
+        z2g = z2.reshape(z2.shape[:-1] + (self.G, 1, self.k))
+        r = S.unsqueeze(-1) * z2g
+        if self.leakage == "e":
+            r = r - self.sigma * z2g.abs() * W
+        elif self.leakage == "sigma":
+            r = r - self.sigma * W
+        return self.gamma * r
+
+    def step(self, S: torch.Tensor, z2: torch.Tensor, dt: float) -> None:
+        """Euler step Ŵ ← Ŵ + dt Ŵ̇ over one sample (no-op when adaptation is off).
+
+        Out-of-place (Ŵ is re-bound, not mutated) so gradients flow through a rollout.
+        """
+        if self.adapt_enabled:
+            self.W = self.W + dt * self.rate(S, z2)
+
+    def reset(self, batch_shape: Sequence[int] = ()) -> None:
+        """Ŵ ← 0 with shape (*batch_shape, G, l, k) (Ŵ(0) = 0 as in the paper)."""
+        self.W = torch.zeros(
+            tuple(batch_shape) + (self.G, self.num_nodes, self.k), dtype=self.W.dtype, device=self.W.device
+        )
+
+    def weight_norm(self) -> torch.Tensor:
+        """‖Ŵ‖_F per robot: (*B,)."""
+        return self.W.flatten(-3).norm(dim=-1)
+
+    def extra_repr(self) -> str:
+        return (
+            f"n_dof={self.n_dof}, layout={self.layout}, inputs={self.inputs}, nodes={self.num_nodes}, "
+            f"groups={self.G}, leakage={self.leakage}, adapt={self.adapt_enabled}"
+        )
+
+    # -- checkpoints -----------------------------------------------------------------------------
+    def get_extra_state(self) -> dict:
+        return {
+            "n_dof": self.n_dof,
+            "layout": self.layout,
+            "inputs": self.inputs,
+            "num_nodes": self.num_nodes,
+            "in_dim": self.rbf.in_dim,
+            "leakage": self.leakage,
+        }
+
+    def set_extra_state(self, state: dict) -> None:
+        mine = self.get_extra_state()
+        for key, val in mine.items():
+            if state.get(key) != val:
+                raise ValueError(
+                    f"RBFCompensator checkpoint mismatch: {key} is {state.get(key)!r} in the checkpoint but "
+                    f"{val!r} in this network"
+                )
+
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs):
+        # Check structure and normalisation before anything is copied, so a mismatched
+        # checkpoint leaves the module untouched and the error says what differs.
+        extra = state_dict.get(prefix + "_extra_state")
+        if extra is not None:
+            self.set_extra_state(extra)
+        for name in ("rbf.centres", "rbf.offset", "rbf.log_scale", "rbf.log_variance"):
+            key = prefix + name
+            if key not in state_dict:
+                continue
+            mine = self.get_parameter(name) if name != "rbf.centres" else self.rbf.centres
+            theirs = state_dict[key]
+            if theirs.shape != mine.shape:
+                raise ValueError(
+                    f"RBFCompensator checkpoint mismatch: {name} has shape {tuple(theirs.shape)} in the checkpoint "
+                    f"but {tuple(mine.shape)} here (node count / joint count / input size differ)"
+                )
+            if not torch.allclose(theirs.to(mine), mine.detach(), rtol=1e-6, atol=1e-9):
+                what = {"rbf.offset": "input offset", "rbf.log_scale": "input scale",
+                        "rbf.log_variance": "variance", "rbf.centres": "centres"}[name]
+                raise ValueError(
+                    f"RBFCompensator checkpoint mismatch: the {what} ({name}) differs from this network's; "
+                    f"weights learned under another normalisation are meaningless here — build the network with "
+                    f"the checkpoint's normalisation"
+                )
+        wkey = prefix + "W"
+        if wkey in state_dict:
+            W = state_dict[wkey]
+            if W.shape[-3:] != self.W.shape[-3:]:
+                raise ValueError(
+                    f"RBFCompensator checkpoint mismatch: weights W have shape {tuple(W.shape)} (..., G, l, k) "
+                    f"but this network needs (..., {self.G}, {self.num_nodes}, {self.k})"
+                )
+            # Ŵ carries the batch shape of the run that saved it; adopt it instead of copying in place.
+            self.W = W.detach().clone().to(dtype=self.W.dtype, device=self.W.device)
+        super()._load_from_state_dict(
+            {k: v for k, v in state_dict.items() if k != wkey}, prefix, local_metadata, strict,
+            missing_keys, unexpected_keys, error_msgs,
+        )
+        if wkey in missing_keys:
+            missing_keys.remove(wkey)
