@@ -64,7 +64,8 @@ def _quat_to_mat(q: np.ndarray) -> np.ndarray:
 @dataclasses.dataclass
 class IKResult:
     """Batched damped-least-squares IK result. ``q: (B, 7)``; per-batch ``converged: (B,)`` bool,
-    ``residual: (B,)`` final task-error norm (position m + orientation rad), ``iterations`` run."""
+    ``residual: (B,)`` final error: max of the task-error norm (position m + orientation rad) and the
+    norm of the pending null-space posture step; ``iterations`` run."""
 
     q: torch.Tensor
     converged: torch.Tensor
@@ -436,7 +437,7 @@ class Panda:
         *,
         q_posture: torch.Tensor | None = None,
         damping: float = 1e-3,
-        posture_gain: float = 0.5,
+        posture_gain: float = 0.8,
         max_iters: int = 200,
         tol: float = 1e-12,
     ) -> IKResult:
@@ -475,16 +476,19 @@ class Panda:
             else:
                 J = J6[..., :3, :]
             err = e.norm(dim=-1)
+            # the null-space projector uses the (nearly) undamped pseudo-inverse: a damped one leaks
+            # the posture pull into the task and stalls convergence at ~λ²·‖posture error‖
+            Jp = J.transpose(-1, -2) @ torch.linalg.inv(J @ J.transpose(-1, -2) + 1e-14 * eye6)
+            N = eye7 - Jp @ J
+            dn = (N @ (posture_gain * (qp - q))[..., None])[..., 0]
+            # converged only when the posture is settled too: otherwise the solution depends on the
+            # initial guess and q_r(t) is not a smooth function of the target
+            err = torch.maximum(err, dn.norm(dim=-1))
             if bool((err < tol).all()):
                 break
             JJt = J @ J.transpose(-1, -2) + damping**2 * eye6
             dq = (J.transpose(-1, -2) @ torch.linalg.solve(JJt, e[..., None]))[..., 0]
-            # the null-space projector uses the (nearly) undamped pseudo-inverse: a damped one leaks
-            # the posture pull into the task and stalls convergence at ~λ²·‖posture error‖
-            Jp = J.transpose(-1, -2) @ torch.linalg.inv(J @ J.transpose(-1, -2) + 1e-10 * eye6)
-            N = eye7 - Jp @ J
-            dq = dq + (N @ (posture_gain * (qp - q))[..., None])[..., 0]
-            q = torch.minimum(torch.maximum(q + dq, lo), hi)
+            q = torch.minimum(torch.maximum(q + dq + dn, lo), hi)
         return IKResult(q=q, converged=err < max(tol, 1e-9), residual=err, iterations=it)
 
     def __repr__(self) -> str:

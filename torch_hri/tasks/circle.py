@@ -1,0 +1,113 @@
+"""The fixed tracking task: a TCP circle (radius 0.1 m, period 5 s) in the y–z plane through the
+home TCP position, with the TCP orientation held at its home value, turned into joint references.
+
+Cartesian reference (c = home TCP, ω = 2π/period)::
+
+    x_d(t) = c + r [0, cos ωt, sin ωt],   ẋ_d = r ω [0, −sin ωt, cos ωt],   ẍ_d = −ω² (x_d − c)
+
+Joint references: q_r(t) = IK(x_d(t), R_home) by batched damped least squares with a null-space
+pull to the home posture, so q_r is a smooth function of t (the Panda's redundancy is resolved the
+same way at every sample). q̇_r, q̈_r are 4th-order central differences of IK solutions at t ± h,
+t ± 2h (h = 1 ms), then corrected so that the task-space part is exact: q̇_r += J⁺(ẋ_d − J q̇_r)
+and q̈_r += J⁺(ẍ_d − J̇ q̇_r − J q̈_r) (ẋ_d, ẍ_d with zero angular parts). Tests check J q̇_r = ẋ_d
+and J q̈_r + J̇ q̇_r = ẍ_d.
+
+Disturbance (the paper's Sec. 4.1 force on the TCP): f(t) = [sin t + 1, cos t + 0.5, 0] N.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import torch
+
+from ..robots.panda import Panda
+
+__all__ = ["CircleTaskConfig", "CircleTask", "JointReference", "paper_disturbance"]
+
+
+@dataclasses.dataclass
+class CircleTaskConfig:
+    radius: float = 0.1  # m
+    period: float = 5.0  # s
+    fd_step: float = 1e-3  # s, step of the differences that give q̇_r, q̈_r
+
+
+@dataclasses.dataclass
+class JointReference:
+    """``t: (T,)``; ``q_r, qd_r, qdd_r: (T, 7)``; Cartesian ``x_d, xd_d, xdd_d: (T, 3)``;
+    ``ik_residual: (T,)`` and ``converged`` (all samples solved)."""
+
+    t: torch.Tensor
+    q_r: torch.Tensor
+    qd_r: torch.Tensor
+    qdd_r: torch.Tensor
+    x_d: torch.Tensor
+    xd_d: torch.Tensor
+    xdd_d: torch.Tensor
+    ik_residual: torch.Tensor
+    converged: bool
+
+
+def paper_disturbance(t: torch.Tensor) -> torch.Tensor:
+    """f(t) = [sin t + 1, cos t + 0.5, 0] N: ``t: (...)`` -> ``(..., 3)``."""
+    return torch.stack([torch.sin(t) + 1.0, torch.cos(t) + 0.5, torch.zeros_like(t)], -1)
+
+
+class CircleTask:
+    """The TCP circle of issue 4 for an injected :class:`Panda`."""
+
+    def __init__(self, panda: Panda, cfg: CircleTaskConfig | None = None) -> None:
+        self.panda = panda
+        self.cfg = cfg or CircleTaskConfig()
+        if not (self.cfg.radius > 0 and self.cfg.period > 0 and self.cfg.fd_step > 0):
+            raise ValueError(f"CircleTaskConfig: radius, period, fd_step must be > 0, got {self.cfg}")
+        p, R = panda.fk(panda.q_home.to(torch.float64))
+        self.centre = p
+        self.rotation = R
+
+    @property
+    def omega(self) -> float:
+        return 2 * math.pi / self.cfg.period
+
+    def cartesian(self, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """x_d, ẋ_d, ẍ_d: each ``(..., 3)`` for ``t: (...)`` (float64)."""
+        t = t.to(torch.float64)
+        r, w = self.cfg.radius, self.omega
+        z = torch.zeros_like(t)
+        c, s = torch.cos(w * t), torch.sin(w * t)
+        x = self.centre + r * torch.stack([z, c, s], -1)
+        xd = r * w * torch.stack([z, -s, c], -1)
+        xdd = -(w * w) * r * torch.stack([z, c, s], -1)
+        return x, xd, xdd
+
+    def _ik(self, t: torch.Tensor, q0: torch.Tensor | None):
+        x, _, _ = self.cartesian(t)
+        R = self.rotation.expand(t.shape + (3, 3))
+        return self.panda.ik(x, R, q0)
+
+    def joint_reference(self, t: torch.Tensor) -> JointReference:
+        """Joint references at the times ``t: (T,)`` (float64)."""
+        if not isinstance(t, torch.Tensor) or t.dim() != 1:
+            raise ValueError(f"t: expected a 1-D tensor of times (T,), got {getattr(t, 'shape', type(t))}")
+        t = t.to(torch.float64)
+        h = self.cfg.fd_step
+        res = self._ik(t, None)
+        q = res.q
+        qs = {k: self._ik(t + k * h, q).q for k in (-2, -1, 1, 2)}
+        qd = (qs[-2] - 8 * qs[-1] + 8 * qs[1] - qs[2]) / (12 * h)
+        qdd = (-qs[-2] + 16 * qs[-1] - 30 * q + 16 * qs[1] - qs[2]) / (12 * h * h)
+        x, xd, xdd = self.cartesian(t)
+        J = self.panda.jacobian6(q)
+        Jp = torch.linalg.pinv(J)
+        zero3 = torch.zeros_like(xd)
+        v = torch.cat([xd, zero3], -1)
+        qd = qd + (Jp @ (v - (J @ qd[..., None])[..., 0])[..., None])[..., 0]
+        Jd = self.panda.jacobian_dot(q, qd)
+        a = torch.cat([xdd, zero3], -1)
+        qdd = qdd + (Jp @ (a - (Jd @ qd[..., None])[..., 0] - (J @ qdd[..., None])[..., 0])[..., None])[..., 0]
+        return JointReference(t, q, qd, qdd, x, xd, xdd, res.residual, bool(res.converged.all()))
+
+    def disturbance(self, t: torch.Tensor) -> torch.Tensor:
+        return paper_disturbance(t)

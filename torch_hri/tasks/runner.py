@@ -1,0 +1,155 @@
+"""Closed-loop tracking on a :class:`~torch_hri.sim.MujocoPlant` at the plant's rate (1 kHz), and its metrics.
+
+Sampled-data loop, per step k (t_k = k·dt)::
+
+    f_k = force(t_k, q_k, q̇_k)                       measured TCP force (B, 3), also applied to the plant
+    τ_k, diag = controller(q_k, q̇_k, q_r(t_k), q̇_r(t_k), q̈_r(t_k), f_k)
+    plant.step(τ_k, f_k)                              τ and f held over the step (ZOH)
+    controller.adapt(diag, dt)                        adaptive law (eq. 48) / PID integral
+
+Metrics (``e_kbj = q_kbj − q_r,kj`` over the T samples t_0 … t_{T−1}, robots b, joints j):
+
+- ``average_error``  = mean_{k,b,j} |e_kbj|  (rad)
+- ``error_variance`` = mean_{b,j} Var_k(e_kbj), population variance over time per joint (rad²);
+  ``error_variance_per_joint`` the 7 values (mean over robots)
+- ``max_abs_error``  = max_{k,b} |e_kbj| per joint (rad)
+- ``bounds_held``    = −k_a,j(t_k) < e_kbj < k_b,j(t_k) at every sample (bounds from ``bounds_fn``)
+- ``min_margin``     = min_{k,b,j} min(e + k_a, k_b − e) (rad)
+- ``joint_limit_violations`` = number of (k, b, j) with q outside [q_min, q_max]
+- ``torque_saturation_fraction`` = fraction of (k, b, j) with |τ_cmd| > τ_max (before the plant clips)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Callable, Optional
+
+import torch
+
+from ..sim.mujoco_plant import MujocoPlant
+from .circle import JointReference
+
+__all__ = ["TrackingLog", "run_tracking", "tracking_metrics"]
+
+
+@dataclasses.dataclass
+class TrackingLog:
+    """Per-step logs: ``t: (T,)``; ``q, z1, tau, tau_cmd, nn_out: (T, B, 7)``; ``force: (T, B, 3)``;
+    ``saturated: (T, B, 7)`` bool; ``k_a, k_b: (T, B, 7)`` bounds used for the bound checks;
+    ``wall_time`` seconds; ``extras``: name -> (T, B, ...) tensors from the controller diagnostics."""
+
+    t: torch.Tensor
+    q: torch.Tensor
+    qd: torch.Tensor
+    z1: torch.Tensor
+    tau: torch.Tensor
+    tau_cmd: torch.Tensor
+    saturated: torch.Tensor
+    force: torch.Tensor
+    nn_out: torch.Tensor
+    k_a: torch.Tensor
+    k_b: torch.Tensor
+    wall_time: float
+    extras: dict
+
+
+BoundsFn = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
+ForceFn = Callable[[float, torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+def run_tracking(
+    controller,
+    plant: MujocoPlant,
+    ref: JointReference,
+    force_fn: ForceFn,
+    *,
+    bounds_fn: BoundsFn,
+    q0: Optional[torch.Tensor] = None,
+    qd0: Optional[torch.Tensor] = None,
+    log_extras: tuple[str, ...] = (),
+    on_step: Optional[Callable[[int, dict], None]] = None,
+    progress: bool = False,
+    desc: str = "rollout",
+) -> TrackingLog:
+    """Run ``controller`` on ``plant`` along ``ref`` (its samples must be spaced by ``plant.dt``).
+
+    ``bounds_fn(q_r: (B, 7)) -> (k_a, k_b)`` defines the error set checked by ``bounds_held`` (the
+    ABLF's own bounds, identical for every controller). ``q0, qd0`` default to the reference's
+    first sample (the robot starts on the reference).
+    """
+    T = ref.t.shape[0]
+    if T > 1 and abs(float(ref.t[1] - ref.t[0]) - plant.dt) > 1e-12:
+        raise ValueError(f"ref: samples must be spaced by the plant timestep {plant.dt}, got {float(ref.t[1] - ref.t[0])}")
+    B = plant.batch_size
+    dt_ = plant.dtype
+    q_r_all = ref.q_r.to(dt_)
+    qd_r_all = ref.qd_r.to(dt_)
+    qdd_r_all = ref.qdd_r.to(dt_)
+    st = plant.reset(q_r_all[0] if q0 is None else q0, qd_r_all[0] if qd0 is None else qd0)
+    controller.reset((B,))
+    logs = {k: [] for k in ("q", "qd", "z1", "tau", "tau_cmd", "sat", "force", "nn_out", "k_a", "k_b")}
+    extras = {k: [] for k in log_extras}
+    it = range(T)
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, desc=desc, leave=False)
+    t_start = time.perf_counter()
+    with torch.no_grad():  # MuJoCo is not differentiable: nothing here needs a graph
+        for k in it:
+            tk = k * plant.dt
+            q, qd = st.q, st.qd
+            q_r = q_r_all[k].expand(B, 7)
+            f = force_fn(tk, q, qd)
+            tau_cmd, diag = controller(q, qd, q_r, qd_r_all[k].expand(B, 7), qdd_r_all[k].expand(B, 7), f)
+            ka, kb = bounds_fn(q_r)
+            st = plant.step(tau_cmd, f)
+            controller.adapt(diag, plant.dt)
+            logs["q"].append(q)
+            logs["qd"].append(qd)
+            logs["z1"].append(q - q_r)
+            logs["tau"].append(st.tau)
+            logs["tau_cmd"].append(tau_cmd)
+            logs["sat"].append(st.saturated)
+            logs["force"].append(f)
+            logs["nn_out"].append(diag.get("nn_out", torch.zeros_like(q)))
+            logs["k_a"].append(ka.expand(B, 7))
+            logs["k_b"].append(kb.expand(B, 7))
+            for name in log_extras:
+                if name in diag:
+                    extras[name].append(diag[name])
+            if on_step is not None:
+                on_step(k, diag)
+    wall = time.perf_counter() - t_start
+    S = {k: torch.stack(v) for k, v in logs.items()}
+    return TrackingLog(
+        t=ref.t[:T].to(dt_), q=S["q"], qd=S["qd"], z1=S["z1"], tau=S["tau"], tau_cmd=S["tau_cmd"], saturated=S["sat"],
+        force=S["force"], nn_out=S["nn_out"], k_a=S["k_a"], k_b=S["k_b"], wall_time=wall,
+        extras={k: torch.stack(v) for k, v in extras.items() if v},
+    )
+
+
+def tracking_metrics(log: TrackingLog, q_min: torch.Tensor, q_max: torch.Tensor) -> dict:
+    """The metrics defined in the module docstring, as plain floats/lists (JSON-ready)."""
+    e = log.z1
+    finite = bool(torch.isfinite(e).all())
+    margin = torch.minimum(e + log.k_a, log.k_b - e)
+    q_min, q_max = q_min.to(e), q_max.to(e)
+    viol = ((log.q < q_min) | (log.q > q_max)).sum()
+    return {
+        "average_error": float(e.abs().mean()),
+        "error_variance": float(e.var(dim=0, unbiased=False).mean()),
+        "error_variance_per_joint": e.var(dim=0, unbiased=False).mean(0).tolist(),
+        "max_abs_error": e.abs().amax(dim=(0, 1)).tolist(),
+        "rms_error": float(e.pow(2).mean().sqrt()),
+        "bounds_held": bool((margin > 0).all()),
+        "min_margin": float(margin.min()),
+        "joint_limit_violations": int(viol),
+        "min_joint_limit_margin": float(torch.minimum(log.q - q_min, q_max - log.q).min()),
+        "torque_saturation_fraction": float(log.saturated.float().mean()),
+        "max_abs_torque": log.tau.abs().amax(dim=(0, 1)).tolist(),
+        "finite": finite,
+        "samples": int(e.shape[0]),
+        "robots": int(e.shape[1]),
+    }
