@@ -1,0 +1,124 @@
+"""Typed config of the outer-loop experiment; defaults reproduce Sec. 4.2 (NOTES §1.1).
+
+Keys (contract, used by scripts): env.mass env.damping env.stiffness robot.mass robot.damping
+exo.F1 exo.G1 exo.F2 exo.G2 cost.Q1 cost.Q2 cost.R h gamma N method episodes steps seed noise_std
+tol max_iter, plus the extras below.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from ..config import ConfigError
+
+__all__ = ["EnvConfig", "RobotConfig", "ExoConfig", "CostConfig", "OPFBConfig", "resolved_gamma", "validate"]
+
+
+@dataclasses.dataclass
+class EnvConfig:
+    mass: float = 1.0        # M_e [kg]
+    damping: float = 10.0    # C_e [N·s/m]
+    stiffness: float = 100.0  # G_e [N/m]
+
+
+@dataclasses.dataclass
+class RobotConfig:
+    mass: float = 0.0     # M_d: 0 makes u the interaction force (NOTES §1.1)
+    damping: float = 0.0  # C_d
+
+
+@dataclasses.dataclass
+class ExoConfig:
+    F1: float = -1.0
+    G1: float = 0.3
+    F2: float = -1.0
+    G2: float = 1.0
+
+
+@dataclasses.dataclass
+class CostConfig:
+    Q1: float = 1.0
+    Q2: float = 0.3
+    R: float = 0.1
+    scale_by_h: bool = False  # Q_d = hQ, R_d = hR: same K, P scaled by h (NOTES §1.2)
+
+
+@dataclasses.dataclass
+class OPFBConfig:
+    env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+    robot: RobotConfig = dataclasses.field(default_factory=RobotConfig)
+    exo: ExoConfig = dataclasses.field(default_factory=ExoConfig)
+    cost: CostConfig = dataclasses.field(default_factory=CostConfig)
+    h: float = 1e-3               # sampling period [s]
+    gamma: float = 0.3            # per-sample discount (paper); ignored when discount_rate is set
+    discount_rate: float | None = None  # per-second rate β: γ = exp(−β h) (NOTES §1.9)
+    N: int = 4                    # window length (implied by the published p_u, p_y)
+    method: str = "vi"            # vi | pi
+    episodes: int = 10
+    steps: int = 1000             # samples per episode
+    seed: int = 0
+    noise_std: float = 0.0        # output measurement noise (std)
+    tol: float = 1e-3             # stop when ‖P̄^{j+1} − P̄^j‖ < tol (Sec. 4.2)
+    max_iter: int = 500
+    norm: str = "fro"             # fro | max | spectral: the norm of the stopping rule
+    P0: float = 0.01              # P̄0 = P0·ones (Sec. 4.2)
+    exploration: str = "sines"    # sines | gaussian | none
+    explore_scale: float = 0.06   # e_k = Σ (scale/ω) sin(kω), or the Gaussian std
+    init_scale: float = 1.0       # ξ0 ~ U(−init_scale, init_scale)^4 per episode
+    eval_windows: int = 1024      # held-out consistent windows for the value/policy metrics
+
+
+def resolved_gamma(cfg: OPFBConfig) -> float:
+    """γ, from the per-second rate when given: γ = exp(−β h)."""
+    if cfg.discount_rate is not None:
+        return math.exp(-cfg.discount_rate * cfg.h)
+    return cfg.gamma
+
+
+def validate(cfg: OPFBConfig) -> None:
+    """Raise ConfigError naming the key for values outside their range (before any work starts)."""
+    def bad(key, msg):
+        raise ConfigError(f"config key '{key}': {msg}")
+
+    for key in ("env.mass", "env.damping", "env.stiffness", "robot.mass", "robot.damping", "exo.F1", "exo.G1",
+                "exo.F2", "exo.G2", "cost.Q1", "cost.Q2", "cost.R", "h", "gamma", "noise_std", "tol", "P0",
+                "explore_scale", "init_scale"):
+        sec, _, leaf = key.rpartition(".")
+        v = getattr(getattr(cfg, sec) if sec else cfg, leaf)
+        if not math.isfinite(v):
+            bad(key, f"must be finite, got {v}")
+    if cfg.env.mass + cfg.robot.mass <= 0:
+        bad("env.mass", f"total mass M_e + M_d must be > 0, got {cfg.env.mass + cfg.robot.mass}")
+    for key, v in (("env.damping", cfg.env.damping), ("env.stiffness", cfg.env.stiffness), ("robot.mass", cfg.robot.mass),
+                   ("robot.damping", cfg.robot.damping), ("cost.Q1", cfg.cost.Q1), ("cost.Q2", cfg.cost.Q2),
+                   ("noise_std", cfg.noise_std), ("explore_scale", cfg.explore_scale)):
+        if v < 0:
+            bad(key, f"must be >= 0, got {v}")
+    if cfg.cost.R <= 0:
+        bad("cost.R", f"the input weight R must be > 0, got {cfg.cost.R}")
+    if cfg.h <= 0:
+        bad("h", f"the sampling period must be > 0, got {cfg.h}")
+    if cfg.discount_rate is not None:
+        if not math.isfinite(cfg.discount_rate) or cfg.discount_rate < 0:
+            bad("discount_rate", f"the per-second rate must be finite and >= 0, got {cfg.discount_rate}")
+    elif not (0 < cfg.gamma <= 1):
+        bad("gamma", f"the discount must lie in (0, 1], got {cfg.gamma}")
+    if cfg.N < 1:
+        bad("N", f"the window length must be >= 1, got {cfg.N}")
+    if cfg.method not in ("vi", "pi"):
+        bad("method", f"must be 'vi' or 'pi', got {cfg.method!r}")
+    if cfg.norm not in ("fro", "max", "spectral"):
+        bad("norm", f"must be 'fro', 'max' or 'spectral', got {cfg.norm!r}")
+    if cfg.exploration not in ("sines", "gaussian", "none"):
+        bad("exploration", f"must be 'sines', 'gaussian' or 'none', got {cfg.exploration!r}")
+    if cfg.episodes < 1:
+        bad("episodes", f"must be >= 1, got {cfg.episodes}")
+    if cfg.steps <= cfg.N:
+        bad("steps", f"episodes of {cfg.steps} samples are too short for windows of N = {cfg.N}")
+    if cfg.tol <= 0:
+        bad("tol", f"must be > 0, got {cfg.tol}")
+    if cfg.max_iter < 1:
+        bad("max_iter", f"must be >= 1, got {cfg.max_iter}")
+    if cfg.eval_windows < 1:
+        bad("eval_windows", f"must be >= 1, got {cfg.eval_windows}")
