@@ -100,7 +100,8 @@ def test_bad_inputs_and_files(tmp_path):
 
 
 @pytest.mark.parametrize("threshold", [100, 1])
-def test_divergence_raises_and_keeps_last_good_state(threshold):
+def test_divergence_raises_and_keeps_last_good_state(threshold, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes MUJOCO_LOG.TXT into the working directory
     plant = MujocoPlant(2, parallel_threshold=threshold, max_qvel=50.0)
     plant.step(torch.zeros(2, 7))
     good = plant.q.clone()

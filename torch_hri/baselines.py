@@ -27,7 +27,7 @@ from torch import nn
 from .robots.base import DynamicModel
 from .validation import check_finite, check_tensor
 
-__all__ = ["PDGravity", "PIDGravity", "FRANKA_K", "FRANKA_D"]
+__all__ = ["PDGravity", "PIDGravity", "GravityCompensated", "FRANKA_K", "FRANKA_D"]
 
 FRANKA_K = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)
 FRANKA_D = (50.0, 50.0, 50.0, 20.0, 20.0, 20.0, 10.0)
@@ -79,7 +79,7 @@ class PDGravity(nn.Module):
     def _saturate(self, tau):
         lim = self.torque_limit
         sat = torch.maximum(torch.minimum(tau, lim), -lim)
-        return sat, sat - tau
+        return sat, tau - sat  # the inner loop's TorqueSaturation convention: clipped = τ − τ_sat
 
     def forward(self, q, qd, q_r, qd_r, qdd_r, f) -> tuple[torch.Tensor, Dict[str, torch.Tensor]]:
         if self.validate:
@@ -123,11 +123,37 @@ class PIDGravity(PDGravity):
     def adapt(self, diag: Dict[str, torch.Tensor], dt: float) -> None:
         """∫z1 += dt·z1, except where the torque is clipped and z1 would deepen the saturation."""
         z1, clipped = diag["z1"], diag["tau_clipped"]
-        # the integral's torque is −K_I·∫z1: integrating z1 > 0 lowers τ, so it winds up when the
-        # lower limit clipped (clipped > 0) and vice versa
-        windup = ((clipped > 0) & (z1 > 0)) | ((clipped < 0) & (z1 < 0))
+        # the integral's torque is −K_I·∫z1: integrating z1 < 0 raises τ, so it winds up when the
+        # upper limit clipped (clipped = τ − τ_sat > 0) and vice versa
+        windup = ((clipped > 0) & (z1 < 0)) | ((clipped < 0) & (z1 > 0))
         step = torch.where(windup, torch.zeros_like(z1), z1 * dt)
         self.integral = torch.maximum(torch.minimum(self.integral + step, self.i_max), -self.i_max)
 
     def reset(self, batch_shape: Sequence[int] = ()) -> None:
         self.integral = torch.zeros(tuple(batch_shape) + (self.n_dof,), dtype=self.K.dtype, device=self.K.device)
+
+
+class GravityCompensated(nn.Module):
+    """τ = inner(q, q̇, …) + Ĝ(q): the torque-mode Panda adds its own (nominal) gravity model to every
+    commanded torque, so every controller compared on the simulated Panda gets the same Ĝ(q).
+
+    ``inner`` keeps the forward/adapt/reset contract; this wrapper forwards ``adapt`` and ``reset``
+    and adds ``"gravity"`` (B, 7) to the diagnostics.
+    """
+
+    def __init__(self, inner: nn.Module, model: DynamicModel) -> None:
+        super().__init__()
+        self.inner = inner
+        self.model = model
+
+    def forward(self, q, qd, q_r, qd_r, qdd_r, f):
+        tau, diag = self.inner(q, qd, q_r, qd_r, qdd_r, f)
+        g = self.model.gravity(q)
+        diag["gravity"] = g
+        return tau + g, diag
+
+    def adapt(self, diag, dt: float) -> None:
+        self.inner.adapt(diag, dt)
+
+    def reset(self, batch_shape: Sequence[int] = ()) -> None:
+        self.inner.reset(batch_shape)

@@ -1,0 +1,68 @@
+# eval.panda_tracking: Table II analogue on the perturbed MuJoCo Panda (issue 4).
+# `paper`: the Sec. 5 settings; `tuned`: ours. `settings` picks which drive adaptive_nn / ablf_nn;
+# the other set is run too and reported under "other_settings".
+settings: tuned
+also_run_other_settings: true
+controllers: [pd, pid, adaptive_nn, ablf_nn]
+sim:
+  t_final: 5.0
+  seed: 0
+  perturb: true
+  mass_scale: [0.8, 1.2]
+  extra_damping: [0.0, 0.5]
+  frictionloss: [0.0, 0.3]
+  z1_0: [0, 0, 0, 0, 0, 0, 0]
+  start_on_reference_velocity: true
+  disturbance_scale: 1.0
+task:
+  radius: 0.1
+  period: 5.0
+pd:   # franka_ros joint_impedance_example gains
+  K: [600, 600, 600, 600, 250, 150, 50]
+  D: [50, 50, 50, 20, 20, 20, 10]
+pid:  # K_I = 5 K (chosen by a sweep, see docs/panda.md)
+  K_I: [3000, 3000, 3000, 3000, 1250, 750, 250]
+  i_max: 0.05
+paper:
+  ablf:
+    k_i: [50, 50, 50, 50, 50, 50, 50]      # not given in Sec. 5: the 2-DOF value
+    K2: [10, 10, 10, 10, 10, 10, 10]
+    k_a: [1.2, 1.2, 1.5, 2.0, 2.0, 2.0, 1.8]  # printed negative; positive per NOTES
+    k_b: [2.0, 2.0, 2.0, 3.0, 2.0, 2.6, 1.5]
+    bounds: joint_limits
+    bound_margin: 0.05
+  adaptive_nn:
+    k: [50, 50, 50, 50, 50, 50, 50]
+    K2: [10, 10, 10, 10, 10, 10, 10]
+  nn:
+    layout: per_joint
+    centres: corners
+    variance: 1.5
+    gamma: 200.0
+    sigma: 0.02
+    leakage: e
+    normalise: true
+tuned:
+  ablf:
+    k_i: [50, 50, 50, 50, 50, 50, 50]
+    K2: [10, 10, 10, 10, 10, 10, 10]
+    k_a: [1.2, 1.2, 1.5, 2.0, 2.0, 2.0, 1.8]
+    k_b: [2.0, 2.0, 2.0, 3.0, 2.0, 2.6, 1.5]
+    bounds: joint_limits
+    bound_margin: 0.05
+  adaptive_nn:
+    k: [50, 50, 50, 50, 50, 50, 50]
+    K2: [10, 10, 10, 10, 10, 10, 10]
+  nn:
+    layout: per_joint
+    centres: corners
+    variance: 1.5
+    gamma: 200.0
+    sigma: 0.02
+    leakage: e
+    normalise: true
+output:
+  plots: true
+  tensorboard: true
+  tb_every: 10
+  progress: false
