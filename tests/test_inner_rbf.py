@@ -1,0 +1,200 @@
+"""GaussianRBF / RBFCompensator against direct numpy formulas, the e-modification law and the
+Lyapunov cancellation of eqs 48–50; checkpoints and input composition."""
+
+import numpy as np
+import pytest
+import torch
+
+from torch_hri.inner import GaussianRBF, RBFCompensator, corner_centres, grid_centres
+
+D = torch.float64
+
+
+def test_centre_layouts():
+    c = corner_centres(8)
+    assert c.shape == (256, 8)
+    assert set(np.unique(c.numpy()).tolist()) == {-1.0, 1.0}
+    assert len({tuple(r) for r in c.tolist()}) == 256
+    g = grid_centres(2, 3)
+    assert g.shape == (9, 2) and set(np.unique(g.numpy()).tolist()) == {-1.0, 0.0, 1.0}
+    with pytest.raises(ValueError, match="too many"):
+        grid_centres(8, 5)
+
+
+def test_gaussian_matches_direct_formula():
+    rng = np.random.default_rng(0)
+    off = rng.normal(size=(2, 3))
+    sc = rng.uniform(0.3, 2.0, size=(2, 3))
+    var = np.array([0.5, 1.3])
+    C = rng.normal(size=(7, 3))
+    rbf = GaussianRBF(3, groups=2, centres=torch.tensor(C), variance=torch.tensor(var), offset=torch.tensor(off),
+                      scale=torch.tensor(sc))
+    Z = rng.normal(size=(5, 2, 3)) * 2
+    S = rbf(torch.tensor(Z)).numpy()
+    ref = np.empty((5, 2, 7))
+    for b in range(5):
+        for g in range(2):
+            u = (Z[b, g] - off[g]) / sc[g]
+            for j in range(7):
+                ref[b, g, j] = np.exp(-np.sum((u - C[j]) ** 2) / (2 * var[g]))
+    np.testing.assert_allclose(S, ref, rtol=1e-12, atol=1e-300)
+
+
+def test_paper_layout_is_inert_at_the_box_centre():
+    # NOTES §2.6: at the centre of [−1, 1]^8 every corner is at squared distance 8 → S_j = e^{−8}
+    rbf = GaussianRBF(8, centres="corners", variance=0.5)
+    S = rbf(torch.zeros(1, 1, 8, dtype=D))
+    torch.testing.assert_close(S, torch.full((1, 1, 256), np.exp(-8.0), dtype=D))
+
+
+def _comp(layout, **kw):
+    kw.setdefault("centres", "grid")
+    kw.setdefault("grid_points", 3)
+    return RBFCompensator(2, layout=layout, inputs="state", gamma=[100.0, 50.0], sigma=[0.2, 0.1], **kw)
+
+
+def test_single_layout_input_order_and_output():
+    comp = RBFCompensator(2, layout="single", inputs="paper", centres="corners")
+    sig = {n: torch.randn(3, 2, dtype=D) for n in ("q", "qd", "alpha", "alpha_dot")}
+    Z = comp.build_input(sig)
+    assert Z.shape == (3, 1, 8)
+    torch.testing.assert_close(Z[:, 0], torch.cat([sig["q"], sig["qd"], sig["alpha"], sig["alpha_dot"]], -1))
+    W = torch.randn(256, 2, dtype=D)
+    comp.W = W.reshape(1, 256, 2)
+    out, S = comp(sig)
+    torch.testing.assert_close(out, S[:, 0] @ W)
+
+
+def test_per_joint_layout_uses_own_signals():
+    comp = RBFCompensator(2, layout="per_joint", inputs="reference", centres="grid", grid_points=2)
+    sig = {n: torch.randn(4, 2, dtype=D) for n in ("q_r", "qd_r", "qdd_r")}
+    Z = comp.build_input(sig)
+    assert Z.shape == (4, 2, 3)
+    torch.testing.assert_close(Z[:, 1], torch.stack([sig["q_r"][:, 1], sig["qd_r"][:, 1], sig["qdd_r"][:, 1]], -1))
+    comp.W = torch.randn(comp.W.shape, dtype=D)
+    out, S = comp(sig)
+    for i in range(2):
+        torch.testing.assert_close(out[:, i], S[:, i] @ comp.W[i, :, 0])
+
+
+@pytest.mark.parametrize("layout", ["single", "per_joint"])
+@pytest.mark.parametrize("leakage", ["e", "sigma"])
+def test_adaptive_law_matches_explicit_formula(layout, leakage):
+    comp = _comp(layout, leakage=leakage)
+    comp.W = torch.randn((3,) + tuple(comp.W.shape), dtype=D)  # per-robot weights
+    sig = {"q": torch.randn(3, 2, dtype=D), "qd": torch.randn(3, 2, dtype=D)}
+    _, S = comp(sig)
+    z2 = torch.randn(3, 2, dtype=D)
+    W0 = comp.W.clone()
+    comp.step(S, z2, 1e-3)
+    gam, sig_ = [100.0, 50.0], [0.2, 0.1]
+    for b in range(3):
+        for i in range(2):
+            g = 0 if layout == "single" else i
+            kk = i if layout == "single" else 0
+            Wi = W0[b, g, :, kk].numpy()
+            Si = S[b, g].numpy()
+            leak = sig_[i] * (abs(z2[b, i].item()) if leakage == "e" else 1.0) * Wi
+            want = Wi + 1e-3 * gam[i] * (Si * z2[b, i].item() - leak)
+            np.testing.assert_allclose(comp.W[b, g, :, kk].numpy(), want, rtol=1e-13, atol=1e-15)
+
+
+@pytest.mark.parametrize("layout", ["single", "per_joint"])
+def test_lyapunov_nn_terms_cancel_without_leakage(layout):
+    """z2ᵀ(W*ᵀS − ŴᵀS) + Σ_i W̃_iᵀ Γ_i⁻¹ Ŵ̇_i = 0 for σ = 0 (NOTES §2.5, eqs 49–51)."""
+    comp = RBFCompensator(2, layout=layout, inputs="state", centres="grid", grid_points=3, gamma=[100.0, 7.0],
+                          sigma=0.0)
+    B = 6
+    comp.W = torch.randn((B,) + tuple(comp.W.shape), dtype=D)
+    Wstar = torch.randn_like(comp.W)
+    sig = {"q": torch.randn(B, 2, dtype=D), "qd": torch.randn(B, 2, dtype=D)}
+    out_hat, S = comp(sig)
+    out_star = comp.output(S, Wstar)
+    z2 = torch.randn(B, 2, dtype=D)
+    Wdot = comp.rate(S, z2)
+    gam = torch.tensor([100.0, 7.0], dtype=D).reshape(comp.gamma.shape)
+    term_w = ((comp.W - Wstar) * Wdot / gam).sum((-3, -2, -1))
+    term_z = (z2 * (out_star - out_hat)).sum(-1)
+    torch.testing.assert_close(term_w + term_z, torch.zeros(B, dtype=D), rtol=0, atol=1e-10)
+    assert float(term_z.abs().max()) > 1e-2
+    # a flipped sign in the law breaks the cancellation
+    assert float((term_z - term_w).abs().max()) > 1e-2
+
+
+def test_frozen_and_reset():
+    comp = _comp("per_joint", adapt=False)
+    comp.W = torch.ones(comp.W.shape, dtype=D)
+    sig = {"q": torch.randn(2, 2, dtype=D), "qd": torch.randn(2, 2, dtype=D)}
+    _, S = comp(sig)
+    comp.step(S, torch.randn(2, 2, dtype=D), 1e-3)
+    assert bool((comp.W == 1).all())
+    comp.reset((5,))
+    assert comp.W.shape == (5, 2, 9, 1) and float(comp.W.abs().max()) == 0.0
+
+
+def test_state_dict_roundtrip_and_mismatch_errors(tmp_path):
+    comp = _comp("per_joint", scale=0.6, variance=0.25)
+    comp.W = torch.randn((4,) + tuple(comp.W.shape), dtype=D)
+    path = tmp_path / "c.pt"
+    torch.save(comp.state_dict(), path)
+    sd = torch.load(path)
+    other = _comp("per_joint", scale=0.6, variance=0.25)
+    other.load_state_dict(sd)
+    torch.testing.assert_close(other.W, comp.W)
+    with pytest.raises(ValueError, match="input scale"):
+        _comp("per_joint", scale=0.7, variance=0.25).load_state_dict(sd)
+    with pytest.raises(ValueError, match="variance"):
+        _comp("per_joint", scale=0.6, variance=0.5).load_state_dict(sd)
+    with pytest.raises(ValueError, match="num_nodes"):
+        _comp("per_joint", scale=0.6, variance=0.25, grid_points=4).load_state_dict(sd)
+    with pytest.raises(ValueError, match="layout"):
+        _comp("single", scale=0.6, variance=0.25).load_state_dict(sd)
+    with pytest.raises(ValueError, match="n_dof"):
+        RBFCompensator(3, layout="per_joint", inputs="state", centres="grid", grid_points=3, scale=0.6,
+                       variance=0.25).load_state_dict(sd)
+    # a failed load leaves the network untouched
+    fresh = _comp("per_joint", scale=0.7, variance=0.25)
+    try:
+        fresh.load_state_dict(sd)
+    except ValueError:
+        pass
+    assert float(fresh.W.abs().max()) == 0.0
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="layout"):
+        RBFCompensator(2, layout="tree")
+    with pytest.raises(ValueError, match="inputs"):
+        RBFCompensator(2, inputs="everything")
+    with pytest.raises(ValueError, match="leakage"):
+        RBFCompensator(2, leakage="x")
+    with pytest.raises(ValueError, match="gamma"):
+        RBFCompensator(2, gamma=[1.0, -1.0])
+    with pytest.raises(ValueError, match="scale"):
+        GaussianRBF(2, scale=[1.0, 0.0])
+    with pytest.raises(ValueError, match="centres"):
+        GaussianRBF(2, centres=torch.zeros(3, 4))
+
+
+def test_width_and_normalisation_are_differentiable():
+    comp = _comp("per_joint")
+    comp.W = torch.randn(comp.W.shape, dtype=D)
+    for p in (comp.rbf.log_variance, comp.rbf.log_scale, comp.rbf.offset):
+        p.requires_grad_(True)
+    sig = {"q": torch.randn(3, 2, dtype=D), "qd": torch.randn(3, 2, dtype=D)}
+
+    out = comp(sig)[0].sum()
+    out.backward()
+    g_lv = comp.rbf.log_variance.grad.clone()
+    h = 1e-6
+    base = comp.rbf.log_variance.detach().clone()
+    for gi in range(2):
+        e = torch.zeros_like(base)
+        e[gi] = h
+        with torch.no_grad():
+            comp.rbf.log_variance.copy_(base + e)
+            up = comp(sig)[0].sum()
+            comp.rbf.log_variance.copy_(base - e)
+            dn = comp(sig)[0].sum()
+            comp.rbf.log_variance.copy_(base)
+        assert abs(float((up - dn) / (2 * h)) - float(g_lv[gi])) < 1e-6 * max(1.0, abs(float(g_lv[gi])))

@@ -1,0 +1,176 @@
+"""Typed configs for the 2-DOF inner-loop experiments and builders for arm, controllers, scenario.
+
+Defaults reproduce Sec. 4.1 of the paper with the readings of NOTES.md §2 (k_a = +1.0, p = 1,
+ε = 1e-3, e-modification σ = 0.2, Γ = 100 I, 2^8 corner nodes, variance 0.5, vertical plane).
+Shared by ``eval.inner_loop``, ``train.inner_loop`` and ``eval.bench_inner``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import field
+from typing import Dict, Optional
+
+import torch
+
+from ..robots.two_link import TABLE_I, TwoLinkArm
+from .barrier import AsymmetricBarrier
+from .controllers import ABLFController, AdaptiveNNController, InnerController, ModelBasedABLF, PDController
+from .rbf import RBFCompensator
+
+__all__ = [
+    "PlantConfig",
+    "SimConfig",
+    "ABLFConfig",
+    "NNConfig",
+    "PDConfig",
+    "AdaptiveNNConfig",
+    "InnerLoopConfig",
+    "CONTROLLER_NAMES",
+    "build_arm",
+    "build_barrier",
+    "build_compensator",
+    "build_controller",
+    "build_controllers",
+    "torch_dtype",
+]
+
+#: Whitelisted controller names (result.json keys). "ablf_frozen_nn" uses a frozen network.
+CONTROLLER_NAMES = ("pd", "adaptive_nn", "ablf_nn", "ablf_no_nn", "model_based", "ablf_frozen_nn")
+
+
+@dataclasses.dataclass
+class PlantConfig:
+    gravity: float = 9.81  # vertical plane; 0 = horizontal plane
+    m1: float = TABLE_I["m1"]
+    m2: float = TABLE_I["m2"]
+    l1: float = TABLE_I["l1"]
+    l2: float = TABLE_I["l2"]
+    I1: float = TABLE_I["I1"]
+    I2: float = TABLE_I["I2"]
+
+
+@dataclasses.dataclass
+class SimConfig:
+    dt: float = 1e-3  # 1 kHz sampled-data loop
+    t_final: float = 20.0
+    q0: list[float] = field(default_factory=lambda: [0.4, -0.1])
+    qd0: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    force_amplitude: float = 1.0  # f(t) = a [sin t + 1, cos t + 0.5]
+
+
+@dataclasses.dataclass
+class ABLFConfig:
+    k_a: list[float] = field(default_factory=lambda: [1.0, 1.0])  # printed −1.0; −k_a < z1 needs k_a > 0
+    k_b: list[float] = field(default_factory=lambda: [1.2, 1.2])
+    k_i: list[float] = field(default_factory=lambda: [50.0, 50.0])
+    K2: list[float] = field(default_factory=lambda: [3.0, 3.0])
+    p: int = 1
+    eps: float = 1e-3
+    pinv: str = "damped"
+    joint_lower: Optional[list[float]] = None  # both set: time-varying bounds of eq. 39
+    joint_upper: Optional[list[float]] = None
+    torque_limit: Optional[list[float]] = None
+
+
+@dataclasses.dataclass
+class NNConfig:
+    layout: str = "single"  # paper: one network on Z = [q, q̇, α, α̇] ∈ R^8
+    inputs: str = "paper"
+    centres: str = "corners"  # paper: 2^8 corners of [−1, 1]^8
+    grid_points: int = 3
+    variance: float = 0.5
+    offset: list[float] = field(default_factory=lambda: [0.0])  # one value, or one per input signal
+    scale: list[float] = field(default_factory=lambda: [1.0])
+    gamma: float = 100.0
+    sigma: float = 0.2
+    leakage: str = "e"
+
+
+@dataclasses.dataclass
+class PDConfig:
+    Kp: list[float] = field(default_factory=lambda: [50.0, 30.0])
+    Kd: list[float] = field(default_factory=lambda: [30.0, 3.0])
+
+
+@dataclasses.dataclass
+class AdaptiveNNConfig:
+    k: list[float] = field(default_factory=lambda: [50.0, 50.0])
+    K2: list[float] = field(default_factory=lambda: [3.0, 3.0])
+
+
+@dataclasses.dataclass
+class InnerLoopConfig:
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    ablf: ABLFConfig = field(default_factory=ABLFConfig)
+    nn: NNConfig = field(default_factory=NNConfig)
+    pd: PDConfig = field(default_factory=PDConfig)
+    adaptive_nn: AdaptiveNNConfig = field(default_factory=AdaptiveNNConfig)
+    controllers: list[str] = field(default_factory=lambda: ["pd", "adaptive_nn", "ablf_nn", "ablf_no_nn", "model_based"])
+    seed: int = 0
+    dtype: str = "float64"
+    tb_every: int = 10  # TensorBoard scalar every N control steps
+    plots: bool = True
+
+
+def torch_dtype(name: str) -> torch.dtype:
+    if name not in ("float32", "float64"):
+        raise ValueError(f"dtype: expected 'float32' or 'float64', got {name!r}")
+    return torch.float32 if name == "float32" else torch.float64
+
+
+def _scalar_or_list(x: list[float]):
+    return x[0] if len(x) == 1 else x
+
+
+def build_arm(cfg: InnerLoopConfig, **overrides) -> TwoLinkArm:
+    """The plant (or a perturbed copy: ``overrides`` like ``m1=tensor(B,)``)."""
+    p = dataclasses.asdict(cfg.plant)
+    p.update(overrides)
+    return TwoLinkArm(dtype=torch_dtype(cfg.dtype), **p)
+
+
+def build_barrier(cfg: InnerLoopConfig) -> AsymmetricBarrier:
+    a = cfg.ablf
+    return AsymmetricBarrier(a.k_a, a.k_b, a.p, a.joint_lower, a.joint_upper, dtype=torch_dtype(cfg.dtype))
+
+
+def build_compensator(cfg: InnerLoopConfig, n_dof: int = 2, adapt: bool = True) -> RBFCompensator:
+    c = cfg.nn
+    return RBFCompensator(
+        n_dof, layout=c.layout, inputs=c.inputs, centres=c.centres, grid_points=c.grid_points, variance=c.variance,
+        offset=_scalar_or_list(c.offset), scale=_scalar_or_list(c.scale), gamma=c.gamma, sigma=c.sigma,
+        leakage=c.leakage, adapt=adapt, dtype=torch_dtype(cfg.dtype),
+    )
+
+
+def build_controller(name: str, cfg: InnerLoopConfig, robot, oracle_model=None) -> InnerController:
+    """One controller by whitelisted name; ``oracle_model`` is the true dynamics for "model_based"."""
+    dt = torch_dtype(cfg.dtype)
+    a = cfg.ablf
+    bar = build_barrier(cfg)
+    lim = a.torque_limit
+    if name == "pd":
+        return PDController(robot, cfg.pd.Kp, cfg.pd.Kd, barrier=bar, torque_limit=lim, dtype=dt)
+    if name == "adaptive_nn":
+        return AdaptiveNNController(robot, build_compensator(cfg, robot.n_dof), cfg.adaptive_nn.k,
+                                    cfg.adaptive_nn.K2, barrier=bar, torque_limit=lim, dtype=dt)
+    if name in ("ablf_nn", "ablf_no_nn", "ablf_frozen_nn"):
+        comp = None if name == "ablf_no_nn" else build_compensator(cfg, robot.n_dof, adapt=name == "ablf_nn")
+        return ABLFController(robot, bar, a.k_i, a.K2, comp, a.pinv, a.eps, lim, dtype=dt)
+    if name == "model_based":
+        return ModelBasedABLF(oracle_model if oracle_model is not None else robot, bar, a.k_i, a.K2, a.pinv, a.eps,
+                              torque_limit=lim, dtype=dt)
+    raise ValueError(f"controllers: unknown controller {name!r}; valid: {', '.join(CONTROLLER_NAMES)}")
+
+
+def build_controllers(cfg: InnerLoopConfig, robot, oracle_model=None) -> Dict[str, InnerController]:
+    seen = set()
+    for n in cfg.controllers:
+        if n not in CONTROLLER_NAMES:
+            raise ValueError(f"controllers: unknown controller {n!r}; valid: {', '.join(CONTROLLER_NAMES)}")
+        if n in seen:
+            raise ValueError(f"controllers: {n!r} listed twice")
+        seen.add(n)
+    return {n: build_controller(n, cfg, robot, oracle_model) for n in cfg.controllers}
