@@ -20,8 +20,8 @@ task:
 pd:   # franka_ros joint_impedance_example gains
   K: [600, 600, 600, 600, 250, 150, 50]
   D: [50, 50, 50, 20, 20, 20, 10]
-pid:  # K_I = 5 K (chosen by a sweep, see docs/panda.md)
-  K_I: [3000, 3000, 3000, 3000, 1250, 750, 250]
+pid:  # K_I = 10 K: best of the sweep K_I = κ K, κ in {2, 3, 5, 8, 10, 12, 14, 16, 18} (docs/panda.md)
+  K_I: [6000, 6000, 6000, 6000, 2500, 1500, 500]
   i_max: 0.05
 paper:
   ablf:
@@ -42,22 +42,22 @@ paper:
     sigma: 0.02
     leakage: e
     normalise: true
-tuned:
+tuned:   # ours: 4x the paper's K2 and a faster adaptation (docs/panda.md has the sweep)
   ablf:
     k_i: [50, 50, 50, 50, 50, 50, 50]
-    K2: [10, 10, 10, 10, 10, 10, 10]
+    K2: [40, 40, 40, 40, 40, 40, 40]
     k_a: [1.2, 1.2, 1.5, 2.0, 2.0, 2.0, 1.8]
     k_b: [2.0, 2.0, 2.0, 3.0, 2.0, 2.6, 1.5]
     bounds: joint_limits
     bound_margin: 0.05
   adaptive_nn:
     k: [50, 50, 50, 50, 50, 50, 50]
-    K2: [10, 10, 10, 10, 10, 10, 10]
+    K2: [40, 40, 40, 40, 40, 40, 40]
   nn:
     layout: per_joint
     centres: corners
     variance: 1.5
-    gamma: 200.0
+    gamma: 500.0
     sigma: 0.02
     leakage: e
     normalise: true

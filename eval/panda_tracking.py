@@ -123,6 +123,7 @@ class OutputConfig:
 class PandaTrackingConfig:
     settings: str = "tuned"  # which LearnedSettings drive adaptive_nn / ablf_nn: "tuned" or "paper"
     also_run_other_settings: bool = True  # report the other settings under "other_settings"
+    ablations: bool = True  # also run ablf_nn without its network ("ablf_no_nn"), reported under "ablations"
     controllers: list[str] = dataclasses.field(default_factory=lambda: list(CONTROLLERS))
     sim: SimConfig = dataclasses.field(default_factory=SimConfig)
     task: CircleTaskConfig = dataclasses.field(default_factory=CircleTaskConfig)
@@ -225,14 +226,14 @@ def build_controllers(cfg: PandaTrackingConfig, panda: Panda, ref: JointReferenc
             comp = make_compensator(settings.nn, ref)
             inner = AdaptiveNNController(panda, comp, k_i=a.k, K2=a.K2, barrier=barrier, validate=validate)
             out[name] = GravityCompensated(inner, panda)
-        elif name == "ablf_nn":
+        elif name in ("ablf_nn", "ablf_no_nn"):
             b = settings.ablf
-            comp = make_compensator(settings.nn, ref)
+            comp = make_compensator(settings.nn, ref) if name == "ablf_nn" else None
             inner = ABLFController(panda, barrier, k_i=b.k_i, K2=b.K2, compensator=comp, pinv=b.pinv, eps=b.eps,
                                    validate=validate)
             out[name] = GravityCompensated(inner, panda)
         else:
-            raise ValueError(f"controller {name!r}: expected one of {CONTROLLERS}")
+            raise ValueError(f"controller {name!r}: expected one of {CONTROLLERS + ('ablf_no_nn',)}")
     return out, barrier
 
 
@@ -355,7 +356,7 @@ def _table(metrics: dict) -> str:
     rows = ["| controller | average error [rad] | error variance [rad²] | max |e| [rad] | bounds held | joint-limit violations | torque saturation |",
             "|---|---|---|---|---|---|---|"]
     for name, m in metrics.items():
-        rows.append(f"| {name} | {m['average_error']:.6f} | {m['error_variance']:.3e} | {max(m['max_abs_error']):.5f} | "
+        rows.append(f"| {name} | {m['average_error']:.3e} | {m['error_variance']:.3e} | {max(m['max_abs_error']):.5f} | "
                     f"{m['bounds_held']} | {m['joint_limit_violations']} | {m['torque_saturation_fraction']:.4f} |")
     return "\n".join(rows)
 
@@ -385,7 +386,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for name, c in ctrls.items():
         log, m = run_one(name, c, plant, ref, barrier, cfg, writer)
         metrics[name], logs[name] = m, log
-        print(f"{name:12s} average error {m['average_error']:.6f} rad  variance {m['error_variance']:.3e}  "
+        print(f"{name:12s} average error {m['average_error']:.3e} rad  variance {m['error_variance']:.3e}  "
               f"bounds held {m['bounds_held']}  limit violations {m['joint_limit_violations']}  "
               f"saturation {m['torque_saturation_fraction']:.4f}", flush=True)
     other = {}
@@ -396,8 +397,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         for name, c in octrls.items():
             _, m = run_one(name, c, plant, ref, obarrier, cfg, writer, tag=f"{other_name}/{name}")
             other[name] = m
-            print(f"{name:12s} ({other_name} settings) average error {m['average_error']:.6f} rad  "
+            print(f"{name:12s} ({other_name} settings) average error {m['average_error']:.3e} rad  "
                   f"bounds held {m['bounds_held']}", flush=True)
+    ablations = {}
+    if cfg.ablations and "ablf_nn" in cfg.controllers:
+        actrls, abarrier = build_controllers(cfg, panda, ref, main_settings, ["ablf_no_nn"])
+        _, m = run_one("ablf_no_nn", actrls["ablf_no_nn"], plant, ref, abarrier, cfg, writer)
+        ablations["ablf_no_nn"] = m
+        print(f"{'ablf_no_nn':12s} (ablation: same ABLF, no network) average error {m['average_error']:.3e} rad", flush=True)
     if writer is not None:
         writer.close()
     plant.close()
@@ -405,6 +412,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "controllers": metrics,
         "settings": cfg.settings,
         "other_settings": {"name": other_name, "controllers": other} if other else {},
+        "ablations": ablations,
         "task": {"radius_m": cfg.task.radius, "period_s": cfg.task.period, "t_final_s": cfg.sim.t_final,
                  "dt_s": plant.dt, "disturbance": "f(t) = [sin t + 1, cos t + 0.5, 0] N"},
         "plant": {"perturbed": cfg.sim.perturb, "seed": cfg.sim.seed,

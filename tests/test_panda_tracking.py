@@ -1,0 +1,42 @@
+"""eval.panda_tracking end to end on a short horizon: the result.json contract, figures, CLI errors."""
+
+import json
+
+import pytest
+
+from eval import panda_tracking
+from torch_hri.cli import run_cli
+
+KEYS = {"average_error", "error_variance", "max_abs_error", "bounds_held", "joint_limit_violations",
+        "torque_saturation_fraction"}
+
+
+def test_short_run_writes_the_contract(tmp_path):
+    out = tmp_path / "run"
+    rc = run_cli(panda_tracking.main, ["--config", "configs/panda_tracking.yaml", "--out", str(out),
+                                       "--set", "sim.t_final=0.3", "--set", "output.tensorboard=true"])
+    assert rc == 0
+    res = json.loads((out / "result.json").read_text())
+    assert set(res["controllers"]) == {"pd", "pid", "adaptive_nn", "ablf_nn"}
+    for name, m in res["controllers"].items():
+        assert KEYS <= set(m), name
+        assert isinstance(m["average_error"], float) and len(m["max_abs_error"]) == 7
+        assert m["bounds_held"] is True and m["joint_limit_violations"] == 0
+        assert m["samples"] == 300
+    # ordering already visible after 0.3 s: the learned ABLF tracks better than PD
+    assert res["controllers"]["ablf_nn"]["average_error"] < res["controllers"]["pd"]["average_error"]
+    assert set(res["other_settings"]["controllers"]) == {"adaptive_nn", "ablf_nn"}
+    assert "ablf_no_nn" in res["ablations"]
+    for f in ("fig09_tcp_trajectory.png", "fig10_joint_errors.png", "fig11_average_error.png",
+              "fig12_smoothness.png", "fig13_torques.png", "config.yaml"):
+        assert (out / f).is_file(), f
+    assert any((out / "tb").iterdir())
+
+
+def test_cli_errors(tmp_path, capsys):
+    rc = run_cli(panda_tracking.main, ["--out", str(tmp_path), "--set", "sim.t_finale=1"])
+    assert rc == 1 and "unknown config key 'sim.t_finale'" in capsys.readouterr().err
+    rc = run_cli(panda_tracking.main, ["--out", str(tmp_path), "--set", "controllers=[pd,lqr]"])
+    assert rc == 1 and "controllers: unknown ['lqr']" in capsys.readouterr().err
+    rc = run_cli(panda_tracking.main, ["--config", str(tmp_path / "none.yaml"), "--out", str(tmp_path)])
+    assert rc == 1 and "does not exist" in capsys.readouterr().err
