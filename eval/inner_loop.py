@@ -61,6 +61,9 @@ def run_scenario(cfg: InnerLoopConfig, names: Optional[Sequence[str]] = None, pr
     dt = torch_dtype(cfg.dtype)
     ref, force = PaperReference(dt), PaperForce(cfg.sim.force_amplitude, dt)
     q0, qd0 = _state(cfg)
+    # every controller is judged against the same bounds: reject a start outside them before
+    # spending time on the controllers that would not notice (PD, adaptive NN)
+    build_barrier(cfg).check_inside(q0 - ref(0.0)[0], what="sim.q0 - q_r(0)")
     results = {}
     for name, ctrl in ctrls.items():
         results[name] = rollout(arm, ctrl, ref, force, q0, qd0, cfg.sim.dt, cfg.sim.t_final, progress=progress,
