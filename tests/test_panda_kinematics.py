@@ -145,3 +145,23 @@ def test_ik_reaches_poses_and_is_smooth(panda):
 def test_single_description_no_drift(panda):
     assert panda.xml == load_mjcf_text()
     assert panda.chain.get_joint_parameter_names() == panda.joint_names
+
+
+def test_jacobian_transpose_times_and_frame_cache(panda):
+    torch.manual_seed(3)
+    q = torch.rand(6, 7, dtype=torch.float64)
+    f = torch.randn(6, 3, dtype=torch.float64)
+    ref = (panda.jacobian(q).transpose(-1, -2) @ f[..., None])[..., 0]
+    assert (panda.jacobian_transpose_times(q, f) - ref).abs().max() < 1e-13
+    p6 = Panda(force_dim=6, build_chain=False)
+    w = torch.randn(6, 6, dtype=torch.float64)
+    assert (p6.jacobian_transpose_times(q, w) - (p6.jacobian(q).transpose(-1, -2) @ w[..., None])[..., 0]).abs().max() < 1e-13
+    # the FK cache must never serve stale frames: in-place edits and new tensors recompute
+    G1 = panda.gravity(q)
+    q.add_(0.1)
+    G2 = panda.gravity(q)
+    assert (G2 - panda.gravity(q.clone())).abs().max() == 0 and (G1 - G2).abs().max() > 1e-3
+    # and gradients still flow (no cache under autograd)
+    qg = q.clone().requires_grad_(True)
+    panda.gravity(qg).sum().backward()
+    assert qg.grad is not None and qg.grad.abs().max() > 0

@@ -106,6 +106,7 @@ class Panda:
         self.site = site
         self._parse(self.model, site)
         self._cache: dict[tuple[torch.dtype, torch.device], dict[str, torch.Tensor]] = {}
+        self._frames_cache = None
         self.chain = None
         if build_chain:
             import pytorch_kinematics as pk
@@ -239,6 +240,7 @@ class Panda:
                 "mass": t(self._mass), "com": t(self._com), "inertia": t(self._inertia),
                 "armature": t(self._armature), "gravity": t(self._gravity),
                 "mask": t(np.tril(np.ones((7, 7)))),  # [body i, joint j] = 1 if j <= i
+                "upper": t(np.triu(np.ones((7, 7)))),  # [joint j, body i] = 1 if i >= j (suffix sums)
             }
             self._cache[key] = c
         return c
@@ -248,8 +250,23 @@ class Panda:
 
     # ------------------------------------------------------------------ kinematics
     def joint_frames(self, q: torch.Tensor) -> torch.Tensor:
-        """World poses of the 7 joint bodies (after their joint rotation): (..., 7, 4, 4)."""
+        """World poses of the 7 joint bodies (after their joint rotation): (..., 7, 4, 4).
+
+        The last result is reused when called again with the *same* tensor object, unmodified
+        (``q._version``), outside autograd: a control step asks for G(q) and Jᵀ(q)f at the same q, and
+        FK is most of the cost of either.
+        """
         self._check_q("q", q)
+        cacheable = not (torch.is_grad_enabled() and q.requires_grad) and not torch._C._functorch.is_functorch_wrapped_tensor(q)
+        if cacheable:
+            hit = self._frames_cache
+            if hit is not None and hit[0] is q and hit[1] == q._version:
+                return hit[2]
+        frames = self._joint_frames(q)
+        self._frames_cache = (q, q._version, frames) if cacheable else None
+        return frames
+
+    def _joint_frames(self, q: torch.Tensor) -> torch.Tensor:
         c = self._const(q)
         cq, sq = torch.cos(q)[..., None, None], torch.sin(q)[..., None, None]
         local = cq * c["A"] + sq * c["S"] + c["Z"]  # (..., 7, 4, 4)
@@ -288,6 +305,22 @@ class Panda:
         """J(q) for the measured force: (..., force_dim, 7) (translational rows when force_dim = 3)."""
         J = self.jacobian6(q)
         return J[..., :3, :] if self.force_dim == 3 else J
+
+    def jacobian_transpose_times(self, q: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
+        """J(q)ᵀ f: (..., 7) for a TCP force f: (..., 3) (or wrench (..., 6) when force_dim = 6).
+
+        Column i of the linear rows is z_i x (p − p_i), so (J_vᵀ f)_i = z_i · ((p − p_i) x f): no J is built.
+        """
+        check_tensor("f", f, (self.force_dim,))
+        frames = self.joint_frames(q)
+        z = frames[..., :3, 2]
+        p = frames[..., :3, 3]
+        pe = (frames[..., -1, :, :] @ self._const(q)["T_tail"])[..., None, :3, 3]
+        fl = f[..., None, :3]
+        tau = (z * torch.linalg.cross(pe - p, fl.expand(p.shape), dim=-1)).sum(-1)
+        if self.force_dim == 6:
+            tau = tau + (z * f[..., None, 3:]).sum(-1)
+        return tau
 
     def jacobian_dot(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
         """J̇(q, q̇) = dJ/dt along q̇: (..., 6, 7), by forward-mode AD (torch.func.jvp)."""
@@ -345,9 +378,9 @@ class Panda:
         R, p, z = frames[..., :3, :3], frames[..., :3, 3], frames[..., :3, 2]
         com = p + (R @ c["com"][..., None])[..., 0]
         mg = c["mass"][..., None] * c["gravity"]  # (7, 3) weight of each body
-        # joint j carries bodies i >= j: G_j = −z_j · Σ_{i>=j} (c_i − p_j) x m_i g
-        msum = torch.flip(torch.cumsum(torch.flip(mg, [-2]), -2), [-2])  # Σ_{i>=j} m_i g
-        mcsum = torch.flip(torch.cumsum(torch.flip(torch.linalg.cross(com, mg.expand_as(com), dim=-1), [-2]), -2), [-2])
+        # joint j carries bodies i >= j: G_j = −z_j · Σ_{i>=j} (c_i − p_j) x m_i g (suffix sums as one matmul)
+        msum = c["upper"] @ mg  # (7, 3)
+        mcsum = c["upper"] @ torch.linalg.cross(com, mg.expand_as(com), dim=-1)
         moment = mcsum - torch.linalg.cross(p, msum.expand_as(p), dim=-1)
         return -(z * moment).sum(-1)
 
