@@ -237,11 +237,13 @@ def build_controllers(cfg: PandaTrackingConfig, panda: Panda, ref: JointReferenc
     return out, barrier
 
 
-def make_plant(cfg: PandaTrackingConfig, batch: int = 1, seed: int | None = None) -> MujocoPlant:
+def make_plant(cfg: PandaTrackingConfig, batch: int = 1, seed: int | None = None,
+               kinematics: Panda | None = None) -> MujocoPlant:
+    """The perturbed plant of ``cfg.sim``; pass the controllers' Panda as ``kinematics`` to share FK."""
     s = cfg.sim
     pert = PerturbationConfig(mass_scale=tuple(s.mass_scale), extra_damping=tuple(s.extra_damping),
                               frictionloss=tuple(s.frictionloss)) if s.perturb else None
-    return MujocoPlant(batch, perturbation=pert, seed=s.seed if seed is None else seed)
+    return MujocoPlant(batch, perturbation=pert, seed=s.seed if seed is None else seed, kinematics=kinematics)
 
 
 def disturbance_fn(scale: float | torch.Tensor = 1.0):
@@ -373,7 +375,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     atomic_write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False), out / "config.yaml")
 
     panda = Panda(build_chain=False)
-    plant = make_plant(cfg)
+    plant = make_plant(cfg, kinematics=panda)
     ref = make_reference(panda, cfg.task, cfg.sim.t_final, plant.dt)
     writer = None
     if cfg.output.tensorboard:

@@ -53,7 +53,7 @@ def run_batch(cfg: PandaTrackingConfig, panda: Panda, ref, controller_name: str,
     s = cfg.sim
     pert = PerturbationConfig(mass_scale=tuple(s.mass_scale), extra_damping=tuple(s.extra_damping),
                               frictionloss=tuple(s.frictionloss))
-    plant = MujocoPlant(n, perturbation=pert, seed=seed)
+    plant = MujocoPlant(n, perturbation=pert, seed=seed, kinematics=panda)
     settings = getattr(cfg, cfg.settings)
     ctrls, barrier = build_controllers(cfg, panda, ref, settings, [controller_name], validate=False)
     ctrl = ctrls[controller_name]

@@ -65,6 +65,8 @@ class MujocoPlant:
         dtype / device: of the returned torch tensors.
         max_qvel: |q̇| (rad/s) above which the simulation counts as diverged.
         site: where external wrenches act (default the TCP site).
+        kinematics: a :class:`Panda` of the same MJCF to use for the wrench lever arm (share the
+            controller's instance so one FK per step serves both).
     """
 
     def __init__(
@@ -81,6 +83,7 @@ class MujocoPlant:
         device: torch.device | str = "cpu",
         max_qvel: float = 50.0,
         site: str = "tcp",
+        kinematics: Panda | None = None,
     ) -> None:
         if not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size: expected a positive integer, got {batch_size!r}")
@@ -94,7 +97,10 @@ class MujocoPlant:
         if base.nu != 7 or base.nv != 7:
             raise ValueError(f"MujocoPlant expects 7 joints and 7 motors, got nv={base.nv}, nu={base.nu}")
         self.nominal_model = base
-        self.kin = Panda(self.xml, site=site, build_chain=False)  # kinematics are not perturbed
+        # kinematics are not perturbed, so the controller's nominal Panda may be shared (FK reuse)
+        if kinematics is not None and kinematics.xml != self.xml:
+            raise ValueError("kinematics: the Panda model must be built from the same MJCF as the plant")
+        self.kin = kinematics if kinematics is not None else Panda(self.xml, site=site, build_chain=False)
         self.batch_size = batch_size
         self.dtype, self.device = dtype, torch.device(device)
         self.dt = float(base.opt.timestep)
@@ -126,13 +132,17 @@ class MujocoPlant:
         self._out = np.zeros((batch_size, 1, self._nstate))
         self._wrench_body = int(self.kin._site_body)
         self._xfrc_off = base.nu + 6 * self._wrench_body
-        self._ipos_wrench_body = torch.tensor(np.array(base.body_ipos[self._wrench_body]))
+        Tb = self.kin._T_sitebody_in_last
+        com_local = Tb[:3, :3] @ np.array(base.body_ipos[self._wrench_body]) + Tb[:3, 3]
+        self._lever_local = torch.tensor(self.kin._T_tail[:3, 3] - com_local)
         lim = np.array([base.actuator_ctrlrange[a] for a in range(base.nu)])
-        self.torque_limit = torch.tensor(np.minimum(np.abs(lim[:, 0]), np.abs(lim[:, 1])), dtype=dtype, device=self.device)
+        self._lim_np = np.minimum(np.abs(lim[:, 0]), np.abs(lim[:, 1]))
+        self.torque_limit = torch.tensor(self._lim_np, dtype=dtype, device=self.device)
         self.q_min = torch.tensor(np.array(base.jnt_range[:, 0]), dtype=dtype, device=self.device)
         self.q_max = torch.tensor(np.array(base.jnt_range[:, 1]), dtype=dtype, device=self.device)
         self._last_tau = torch.zeros(batch_size, 7, dtype=dtype, device=self.device)
         self._last_sat = torch.zeros(batch_size, 7, dtype=torch.bool, device=self.device)
+        self._q_t = None
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -142,8 +152,12 @@ class MujocoPlant:
 
     @property
     def q(self) -> torch.Tensor:
-        """(B, 7) joint positions."""
-        return torch.as_tensor(self._state[:, 1:8].copy(), dtype=self.dtype, device=self.device)
+        """(B, 7) joint positions (a fresh tensor per state; float64 CPU plants hand out the same object
+        until the next step, so kinematics caches keyed on it work)."""
+        q = self._q_cpu()
+        if self.dtype == torch.float64 and self.device.type == "cpu":
+            return q
+        return q.to(self.device, self.dtype)
 
     @property
     def qd(self) -> torch.Tensor:
@@ -151,7 +165,7 @@ class MujocoPlant:
         return torch.as_tensor(self._state[:, 8:15].copy(), dtype=self.dtype, device=self.device)
 
     def state(self) -> PlantState:
-        return PlantState(self.t, self.q, self.qd, self._last_tau.clone(), self._last_sat.clone())
+        return PlantState(self.t, self.q, self.qd, self._last_tau, self._last_sat)
 
     def reset(self, q0: torch.Tensor | None = None, qd0: torch.Tensor | None = None) -> PlantState:
         """Reset all robots to ``q0, qd0: (B, 7) or (7,)`` (default: the ``home`` keyframe, at rest), t = 0."""
@@ -162,6 +176,7 @@ class MujocoPlant:
         bad = np.nonzero(((q < lo) | (q > hi)).any(-1))[0]
         if len(bad):
             raise ValueError(f"q0: robots {bad[:8].tolist()} start outside the joint limits [{lo.round(4).tolist()}, {hi.round(4).tolist()}]")
+        self._q_t = None
         for b in range(B):
             d = self.datas[b]
             mujoco.mj_resetData(self.models[b], d)
@@ -169,8 +184,8 @@ class MujocoPlant:
             d.qvel[:] = qd[b]
             mujoco.mj_forward(self.models[b], d)
             mujoco.mj_getState(self.models[b], d, self._state[b], _STATE_SPEC)
-        self._last_tau.zero_()
-        self._last_sat.zero_()
+        self._last_tau = torch.zeros(B, 7, dtype=self.dtype, device=self.device)
+        self._last_sat = torch.zeros(B, 7, dtype=torch.bool, device=self.device)
         return self.state()
 
     def _to_batch(self, name: str, x, default: np.ndarray) -> np.ndarray:
@@ -188,13 +203,11 @@ class MujocoPlant:
     # ------------------------------------------------------------------ stepping
     def tcp_wrench_to_xfrc(self, q: torch.Tensor, wrench: torch.Tensor) -> torch.Tensor:
         """Body wrench (B, 6) [force; moment about the body COM] equal to ``wrench`` acting at the TCP."""
-        frames = self.kin.joint_frames(q)
-        c = self.kin._const(q)
-        T_tcp = frames[..., -1, :, :] @ c["T_tail"]
-        T_body = frames[..., -1, :, :] @ torch.as_tensor(self.kin._T_sitebody_in_last, dtype=q.dtype)
-        com = T_body[..., :3, 3] + (T_body[..., :3, :3] @ self._ipos_wrench_body.to(q.dtype))
+        R7 = self.kin.joint_frames(q)[..., -1, :3, :3]
+        # TCP minus the wrench body's COM is a constant vector in the last joint body's frame
+        lever = (R7 @ self._lever_local.to(q.dtype))  # (B, 3)
         f = wrench[..., :3]
-        moment = torch.linalg.cross(T_tcp[..., :3, 3] - com, f, dim=-1)
+        moment = torch.linalg.cross(lever, f, dim=-1)
         if wrench.shape[-1] == 6:
             moment = moment + wrench[..., 3:]
         return torch.cat([f, moment], -1)
@@ -205,32 +218,45 @@ class MujocoPlant:
         check_tensor("tau", tau, (7,))
         if tau.shape != (B, 7):
             raise ValueError(f"tau: expected shape ({B}, 7), got {tuple(tau.shape)}")
-        check_finite("tau", tau)
+        # checks and clipping in numpy: for (B, 7) arrays that is far cheaper than torch's per-op overhead
+        tau_np = tau.detach().to("cpu", torch.float64).numpy()
+        if not np.isfinite(tau_np).all():
+            raise ValueError("tau: contains NaN or inf")
+        w_np = None
         if wrench is not None:
             check_tensor("wrench", wrench, (None,))
             if wrench.shape not in ((B, 3), (B, 6)):
                 raise ValueError(f"wrench: expected shape ({B}, 3) or ({B}, 6), got {tuple(wrench.shape)}")
-            check_finite("wrench", wrench)
+            w_np = wrench.detach().to("cpu", torch.float64)
+            if not np.isfinite(w_np.numpy()).all():
+                raise ValueError("wrench: contains NaN or inf")
         if not isinstance(n_steps, int) or n_steps < 1:
             raise ValueError(f"n_steps: expected a positive integer, got {n_steps!r}")
-        lim = self.torque_limit.to(tau.device, tau.dtype)
-        sat = tau.abs() > lim
-        tau_c = torch.maximum(torch.minimum(tau, lim), -lim)
-        self._ctrl[:, 0, :7] = tau_c.detach().to("cpu", torch.float64).numpy()
-        xf = self._ctrl[:, 0, self._xfrc_off : self._xfrc_off + 6]
-        if wrench is None:
-            xf[:] = 0.0
+        sat = np.abs(tau_np) > self._lim_np
+        tau_c = np.clip(tau_np, -self._lim_np, self._lim_np)
+        self._ctrl[:, 0, :7] = tau_c
+        xs = slice(self._xfrc_off, self._xfrc_off + 6)
+        if w_np is None:
+            self._ctrl[:, 0, xs] = 0.0
         for k in range(n_steps):
-            if wrench is not None:
-                q = torch.as_tensor(self._state[:, 1:8], dtype=torch.float64)
-                xf[:] = self.tcp_wrench_to_xfrc(q, wrench.detach().to("cpu", torch.float64)).numpy()
-                self._ctrl[:, 0, self._xfrc_off : self._xfrc_off + 6] = xf
+            if w_np is not None:
+                # the lever arm follows the state; the same q tensor a controller just used hits the
+                # kinematics' FK cache when the plant and the controller share one Panda instance
+                self._ctrl[:, 0, xs] = self.tcp_wrench_to_xfrc(self._q_cpu(), w_np).numpy()
             new = self._advance()
             self._check(new)
             self._state[:] = new
-        self._last_tau = tau_c.detach().to(self.device, self.dtype)
-        self._last_sat = sat.to(self.device)
+            self._q_t = None
+        self._last_tau = torch.from_numpy(tau_c).to(self.device, self.dtype)
+        self._last_sat = torch.from_numpy(sat).to(self.device)
         return self.state()
+
+    def _q_cpu(self) -> torch.Tensor:
+        """(B, 7) float64 CPU joint positions of the current state, one tensor object per state."""
+        if self._q_t is None or self._q_t._version != self._q_v:  # rebuilt if a caller edited it in place
+            self._q_t = torch.from_numpy(self._state[:, 1:8].copy())
+            self._q_v = self._q_t._version
+        return self._q_t
 
     def _advance(self) -> np.ndarray:
         if self._use_rollout:
