@@ -59,8 +59,8 @@ def test_single_layout_input_order_and_output():
     Z = comp.build_input(sig)
     assert Z.shape == (3, 1, 8)
     torch.testing.assert_close(Z[:, 0], torch.cat([sig["q"], sig["qd"], sig["alpha"], sig["alpha_dot"]], -1))
-    W = torch.randn(256, 2, dtype=D)
-    comp.W = W.reshape(1, 256, 2)
+    W = torch.randn(256, 2, dtype=D)  # the paper's Ŵ ∈ R^{l×n}; stored transposed (G, k, l)
+    comp.W = W.t().reshape(1, 2, 256)
     out, S = comp(sig)
     torch.testing.assert_close(out, S[:, 0] @ W)
 
@@ -74,7 +74,7 @@ def test_per_joint_layout_uses_own_signals():
     comp.W = torch.randn(comp.W.shape, dtype=D)
     out, S = comp(sig)
     for i in range(2):
-        torch.testing.assert_close(out[:, i], S[:, i] @ comp.W[i, :, 0])
+        torch.testing.assert_close(out[:, i], S[:, i] @ comp.W[i, 0, :])
 
 
 @pytest.mark.parametrize("layout", ["single", "per_joint"])
@@ -92,11 +92,11 @@ def test_adaptive_law_matches_explicit_formula(layout, leakage):
         for i in range(2):
             g = 0 if layout == "single" else i
             kk = i if layout == "single" else 0
-            Wi = W0[b, g, :, kk].numpy()
+            Wi = W0[b, g, kk, :].numpy()
             Si = S[b, g].numpy()
             leak = sig_[i] * (abs(z2[b, i].item()) if leakage == "e" else 1.0) * Wi
             want = Wi + 1e-3 * gam[i] * (Si * z2[b, i].item() - leak)
-            np.testing.assert_allclose(comp.W[b, g, :, kk].numpy(), want, rtol=1e-13, atol=1e-15)
+            np.testing.assert_allclose(comp.W[b, g, kk, :].numpy(), want, rtol=1e-13, atol=1e-15)
 
 
 @pytest.mark.parametrize("layout", ["single", "per_joint"])
@@ -129,7 +129,7 @@ def test_frozen_and_reset():
     comp.step(S, torch.randn(2, 2, dtype=D), 1e-3)
     assert bool((comp.W == 1).all())
     comp.reset((5,))
-    assert comp.W.shape == (5, 2, 9, 1) and float(comp.W.abs().max()) == 0.0
+    assert comp.W.shape == (5, 2, 1, 9) and float(comp.W.abs().max()) == 0.0
 
 
 def test_state_dict_roundtrip_and_mismatch_errors(tmp_path):

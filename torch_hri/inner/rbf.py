@@ -16,8 +16,9 @@ Adaptive law, e-modification (eq. 48 read per NOTES §2.5; σ-modification optio
 
     Ŵ̇_i = Γ_i (S(Z) z2i − σ_i |z2i| Ŵ_i)     (e)      Ŵ̇_i = Γ_i (S(Z) z2i − σ_i Ŵ_i)   (sigma)
 
-Ŵ is per-robot state ``(*B, G, l, k)`` (before the first step: ``(G, l, k)``, broadcast over the
-batch); :meth:`RBFCompensator.step` replaces it out-of-place so rollouts stay differentiable.
+Ŵ is per-robot state stored as ``(*B, G, k, l)`` (node index innermost, so the per-step passes
+over the weights are contiguous; ``Ŵ_i`` = ``W[..., g, kk, :]``), before the first step
+``(G, k, l)``, broadcast over the batch); :meth:`RBFCompensator.step` replaces it out-of-place so rollouts stay differentiable.
 """
 
 from __future__ import annotations
@@ -155,9 +156,13 @@ class GaussianRBF(nn.Module):
     def forward(self, Z: torch.Tensor) -> torch.Tensor:
         """S(Z): (..., G, l) for Z: (..., G, d)."""
         u = (Z - self.offset) * torch.exp(-self.log_scale)
-        # ‖u − c‖² = ‖u‖² − 2 uᵀc + ‖c‖²: one matmul instead of an (..., G, l, d) difference tensor.
-        d2 = (u * u).sum(-1, keepdim=True) - 2.0 * (u @ self.centres.t()) + self.centres_sq
-        return torch.exp(-d2.clamp_min(0.0) * (0.5 * torch.exp(-self.log_variance)).unsqueeze(-1))
+        a = (0.5 * torch.exp(-self.log_variance)).unsqueeze(-1)  # 1/(2v): (G, 1)
+        # −‖u − c‖²/(2v) = (2a u)ᵀc − a‖u‖² − a‖c‖²: one matmul and two passes over the
+        # (..., G, l) output instead of an (..., G, l, d) difference tensor. Round-off can make
+        # the squared distance −1e-16, i.e. S = 1 + 1e-16, which is harmless.
+        lin = (u * (2.0 * a)) @ self.centres.t()
+        bias = a * (u * u).sum(-1, keepdim=True) + a * self.centres_sq
+        return torch.exp(lin - bias)
 
 
 class RBFCompensator(nn.Module):
@@ -211,10 +216,10 @@ class RBFCompensator(nn.Module):
         self.rbf = GaussianRBF(d, G, centres, grid_points, variance, offset, scale, dtype)
         g = self._per_joint("gamma", gamma, dtype)
         sg = self._per_joint("sigma", sigma, dtype, strict=False)
-        self.register_buffer("gamma", g.reshape(G, 1, k))
-        self.register_buffer("sigma", sg.reshape(G, 1, k))
+        self.register_buffer("gamma", g.reshape(G, k, 1))
+        self.register_buffer("sigma", sg.reshape(G, k, 1))
         self.adapt_enabled = bool(adapt)
-        self.register_buffer("W", torch.zeros(G, self.rbf.num_nodes, k, dtype=dtype))
+        self.register_buffer("W", torch.zeros(G, k, self.rbf.num_nodes, dtype=dtype))
 
     # -- construction helpers ----------------------------------------------------------------
     def _per_signal(self, x, s: int, dtype):
@@ -249,9 +254,13 @@ class RBFCompensator(nn.Module):
         return stack.transpose(-1, -2).reshape(stack.shape[:-2] + (1, -1))
 
     def output(self, S: torch.Tensor, W: Optional[torch.Tensor] = None) -> torch.Tensor:
-        """ŴᵀS: (..., n) from S: (..., G, l) and Ŵ: (*B, G, l, k) (default: the current state)."""
+        """ŴᵀS: (..., n) from S: (..., G, l) and Ŵ: (*B, G, k, l) (default: the current state)."""
         W = self.W if W is None else W
-        out = (S.unsqueeze(-2) @ W).squeeze(-2)  # (..., G, k)
+        if W.dim() > 3:
+            # per-robot weights: a batched matmul of (k × l)(l × 1) blocks is slower than mul + sum
+            out = (S.unsqueeze(-2) * W).sum(-1)  # (..., G, k)
+        else:
+            out = (W @ S.unsqueeze(-1)).squeeze(-1)
         return out.reshape(out.shape[:-2] + (self.n_dof,))
 
     def forward(self, signals: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -261,10 +270,10 @@ class RBFCompensator(nn.Module):
 
     # -- adaptive law (eq. 48) -------------------------------------------------------------------
     def rate(self, S: torch.Tensor, z2: torch.Tensor, W: Optional[torch.Tensor] = None) -> torch.Tensor:
-        """Ŵ̇ = Γ (S z2ᵀ − σ |z2| Ŵ) (e-mod) per group: (..., G, l, k). ``z2: (..., n)``."""
+        """Ŵ̇ = Γ (S z2ᵀ − σ |z2| Ŵ) (e-mod) per group: (..., G, k, l). ``z2: (..., n)``."""
         W = self.W if W is None else W
-        z2g = z2.reshape(z2.shape[:-1] + (self.G, 1, self.k))
-        r = S.unsqueeze(-1) * z2g
+        z2g = z2.reshape(z2.shape[:-1] + (self.G, self.k, 1))
+        r = S.unsqueeze(-2) * z2g
         if self.leakage == "e":
             r = r - self.sigma * z2g.abs() * W
         elif self.leakage == "sigma":
@@ -276,13 +285,25 @@ class RBFCompensator(nn.Module):
 
         Out-of-place (Ŵ is re-bound, not mutated) so gradients flow through a rollout.
         """
-        if self.adapt_enabled:
-            self.W = self.W + dt * self.rate(S, z2)
+        if not self.adapt_enabled:
+            return
+        # Ŵ + dt Γ (S z2 − σ|z2| Ŵ) = Ŵ ⊙ (1 − dt Γ σ |z2|) + S ⊗ (dt Γ z2): two passes over the
+        # (B, G, k, l) weights instead of six (the cost that dominates large batches).
+        z2g = z2.reshape(z2.shape[:-1] + (self.G, self.k, 1))
+        gd = dt * self.gamma
+        b = gd * z2g
+        if self.leakage == "e":
+            W = self.W * (1.0 - gd * self.sigma * z2g.abs())
+        elif self.leakage == "sigma":
+            W = self.W * (1.0 - gd * self.sigma)
+        else:
+            W = self.W
+        self.W = torch.addcmul(W, S.unsqueeze(-2), b)
 
     def reset(self, batch_shape: Sequence[int] = ()) -> None:
-        """Ŵ ← 0 with shape (*batch_shape, G, l, k) (Ŵ(0) = 0 as in the paper)."""
+        """Ŵ ← 0 with shape (*batch_shape, G, k, l) (Ŵ(0) = 0 as in the paper)."""
         self.W = torch.zeros(
-            tuple(batch_shape) + (self.G, self.num_nodes, self.k), dtype=self.W.dtype, device=self.W.device
+            tuple(batch_shape) + (self.G, self.k, self.num_nodes), dtype=self.W.dtype, device=self.W.device
         )
 
     def weight_norm(self) -> torch.Tensor:
@@ -345,8 +366,8 @@ class RBFCompensator(nn.Module):
             W = state_dict[wkey]
             if W.shape[-3:] != self.W.shape[-3:]:
                 raise ValueError(
-                    f"RBFCompensator checkpoint mismatch: weights W have shape {tuple(W.shape)} (..., G, l, k) "
-                    f"but this network needs (..., {self.G}, {self.num_nodes}, {self.k})"
+                    f"RBFCompensator checkpoint mismatch: weights W have shape {tuple(W.shape)} (..., G, k, l) "
+                    f"but this network needs (..., {self.G}, {self.k}, {self.num_nodes})"
                 )
             # Ŵ carries the batch shape of the run that saved it; adopt it instead of copying in place.
             self.W = W.detach().clone().to(dtype=self.W.dtype, device=self.W.device)
