@@ -211,3 +211,26 @@ def test_cli_errors(tmp_path, capsys):
     assert "outside the barrier" in capsys.readouterr().err
     assert run_cli(main, ["--config", cfg, "--out", str(tmp_path), "--set", "controllers=[pd,lqr]"]) == 1
     assert "unknown controller 'lqr'" in capsys.readouterr().err
+
+
+def test_train_cli_checkpoint_and_resume(tmp_path):
+    from train.inner_loop import main
+
+    out = tmp_path / "tr"
+    common = ["--config", str(ROOT / "configs" / "inner_2dof_ours.yaml"), "--out", str(out),
+              "--set", "train.horizon=0.1", "--set", "train.batch=2", "--set", "train.eval_t_final=0.2",
+              "--set", "train.checkpoint_every=1"]
+    assert main(common + ["--set", "train.steps=2"]) == 0
+    ck = torch.load(out / "checkpoint.pt", weights_only=False)
+    assert ck["step"] == 2
+    assert main(common + ["--set", "train.steps=3", "--resume"]) == 0
+    res = json.loads((out / "result.json").read_text())
+    assert [h["step"] for h in res["history"]] == [1, 2, 3]
+    assert all(v > 0 for v in res["learned"]["K2"] + res["learned"]["k_i"])  # positive by parametrisation
+    assert res["learned"]["K2"] != res["initial"]["K2"]  # the gradient did move the gains
+    assert res["eval"]["learned_gains"]["loss"] > 0
+    with pytest.raises(ValueError, match="different config"):
+        main(common + ["--set", "train.steps=4", "--set", "train.lr=0.5", "--resume"])
+    with pytest.raises(ValueError, match="train.learn"):
+        main(["--config", str(ROOT / "configs" / "inner_2dof_ours.yaml"), "--out", str(tmp_path / "x"),
+              "--set", "train.learn=[mass]"])

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import field
-from typing import Dict, Optional
+from typing import Dict, Optional, Union
 
 import torch
 
@@ -79,9 +79,10 @@ class NNConfig:
     inputs: str = "paper"
     centres: str = "corners"  # paper: 2^8 corners of [−1, 1]^8
     grid_points: int = 3
-    variance: float = 0.5
-    offset: list[float] = field(default_factory=lambda: [0.0])  # one value, or one per input signal
-    scale: list[float] = field(default_factory=lambda: [1.0])
+    variance: Union[float, list[float]] = 0.5  # one value, or one per network (learned per network)
+    # one value, one per input signal, or one row per network ([[...], [...]], as train.inner_loop writes)
+    offset: list = field(default_factory=lambda: [0.0])
+    scale: list = field(default_factory=lambda: [1.0])
     gamma: float = 100.0
     sigma: float = 0.2
     leakage: str = "e"
@@ -120,8 +121,8 @@ def torch_dtype(name: str) -> torch.dtype:
     return torch.float32 if name == "float32" else torch.float64
 
 
-def _scalar_or_list(x: list[float]):
-    return x[0] if len(x) == 1 else x
+def _scalar_or_list(x):
+    return x[0] if isinstance(x, list) and len(x) == 1 else x
 
 
 def build_arm(cfg: InnerLoopConfig, **overrides) -> TwoLinkArm:
@@ -139,7 +140,7 @@ def build_barrier(cfg: InnerLoopConfig) -> AsymmetricBarrier:
 def build_compensator(cfg: InnerLoopConfig, n_dof: int = 2, adapt: bool = True) -> RBFCompensator:
     c = cfg.nn
     return RBFCompensator(
-        n_dof, layout=c.layout, inputs=c.inputs, centres=c.centres, grid_points=c.grid_points, variance=c.variance,
+        n_dof, layout=c.layout, inputs=c.inputs, centres=c.centres, grid_points=c.grid_points, variance=_scalar_or_list(c.variance),
         offset=_scalar_or_list(c.offset), scale=_scalar_or_list(c.scale), gamma=c.gamma, sigma=c.sigma,
         leakage=c.leakage, adapt=adapt, dtype=torch_dtype(cfg.dtype),
     )

@@ -117,6 +117,8 @@ class GaussianRBF(nn.Module):
         var = torch.as_tensor(variance, dtype=dtype)
         if not bool((var > 0).all()):
             raise ValueError(f"variance: must be > 0, got {var.tolist()}")
+        if var.dim() > 1 or (var.dim() == 1 and var.shape[0] not in (1, groups)):
+            raise ValueError(f"variance: expected a scalar or ({groups},) (one per network), got shape {tuple(var.shape)}")
         self.log_variance = nn.Parameter(torch.log(var).expand(groups).clone(), requires_grad=False)
         self.offset = nn.Parameter(self._gd("offset", offset, dtype), requires_grad=False)
         sc = self._gd("scale", scale, dtype)
