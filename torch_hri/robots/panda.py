@@ -257,6 +257,8 @@ class Panda:
         FK is most of the cost of either.
         """
         self._check_q("q", q)
+        if torch.compiler.is_compiling():  # a traced graph has its own CSE; the cache is Python state
+            return self._joint_frames(q)
         cacheable = not (torch.is_grad_enabled() and q.requires_grad) and not torch._C._functorch.is_functorch_wrapped_tensor(q)
         if cacheable:
             hit = self._frames_cache
