@@ -218,7 +218,7 @@ def test_train_cli_checkpoint_and_resume(tmp_path):
 
     out = tmp_path / "tr"
     common = ["--config", str(ROOT / "configs" / "inner_2dof_ours.yaml"), "--out", str(out),
-              "--set", "train.horizon=0.1", "--set", "train.batch=2", "--set", "train.eval_t_final=0.2",
+              "--set", "train.horizon=0.05", "--set", "train.batch=2", "--set", "train.eval_t_final=0.05",
               "--set", "train.checkpoint_every=1"]
     assert main(common + ["--set", "train.steps=2"]) == 0
     ck = torch.load(out / "checkpoint.pt", weights_only=False)
