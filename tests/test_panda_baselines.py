@@ -86,3 +86,17 @@ def test_pid_anti_windup(panda):
         _, diag = pid2(q_r + 1e-3, z, q_r, z, z, z[:, :3])
         pid2.adapt(diag, 1.0)
     assert torch.allclose(pid2.integral, torch.full((1, 7), 0.01, dtype=torch.float64))  # clamp
+
+
+def test_saturation_is_counted_when_the_controller_clips_itself(panda):
+    """PD/PID clip inside (anti-windup needs it); the runner must still count those samples."""
+    from torch_hri.tasks import CircleTask, run_tracking, tracking_metrics
+
+    ref = CircleTask(panda).joint_reference(torch.arange(0, 0.05, 0.001, dtype=torch.float64))
+    plant = MujocoPlant(1, kinematics=panda)
+    pd = PDGravity(panda, torque_limit=panda.torque_limit)
+    z = lambda t, q, qd: torch.zeros(1, 3, dtype=torch.float64)  # noqa: E731
+    log = run_tracking(pd, plant, ref, z, bounds_fn=lambda q_r: (q_r - panda.q_min, panda.q_max - q_r),
+                       q0=ref.q_r[0] + 0.5)  # 0.5 rad error x 600 N·m/rad: every big joint saturates
+    m = tracking_metrics(log, panda.q_min, panda.q_max)
+    assert m["torque_saturation_fraction"] > 0.3

@@ -16,7 +16,8 @@ Metrics (``e_kbj = q_kbj − q_r,kj`` over the T samples t_0 … t_{T−1}, robo
 - ``bounds_held``    = −k_a,j(t_k) < e_kbj < k_b,j(t_k) at every sample (bounds from ``bounds_fn``)
 - ``min_margin``     = min_{k,b,j} min(e + k_a, k_b − e) (rad)
 - ``joint_limit_violations`` = number of (k, b, j) with q outside [q_min, q_max]
-- ``torque_saturation_fraction`` = fraction of (k, b, j) with |τ_cmd| > τ_max (before the plant clips)
+- ``torque_saturation_fraction`` = fraction of (k, b, j) where the torque was clipped at τ_max, by the
+  plant or inside the controller (``diag['tau_clipped'] != 0``)
 """
 
 from __future__ import annotations
@@ -111,7 +112,10 @@ def run_tracking(
             logs["z1"].append(q - q_r)
             logs["tau"].append(st.tau)
             logs["tau_cmd"].append(tau_cmd)
-            logs["sat"].append(st.saturated)
+            # saturated wherever the plant clipped or the controller clipped itself (PD/PID clip
+            # internally for their anti-windup): the same limit counted the same way for everyone
+            clipped = diag.get("tau_clipped")
+            logs["sat"].append(st.saturated | (clipped != 0) if clipped is not None else st.saturated)
             logs["force"].append(f)
             logs["nn_out"].append(diag.get("nn_out", torch.zeros_like(q)))
             logs["k_a"].append(ka.expand(B, 7))
