@@ -1,0 +1,218 @@
+"""Controllers and networks for the generalisation study: nominal computed torque (± a frozen residual
+network) and RBF compensators that start from a warm-start checkpoint.
+
+``NominalComputedTorque`` (forward contract of ``torch_hri.inner.controllers``)::
+
+    τ = −K (q − q_r) − D (q̇ − q̇_r) + τ̂_nom(q, q̇, q̈_r) + D̂ q̇ − Jᵀ f − ŴᵀS([q, q̇, q̇, q̈_r])
+
+τ̂_nom is the nominal model's inverse dynamics (RNEA, rigid body + armature), D̂ the nominal file's
+joint damping, −Jᵀf the measured TCP force cancelled as in eq. 46 (``force_compensation``); the last
+term is the frozen residual network (``residual=None``: nominal_ct). The gains K, D are the PD
+baseline's, so the only difference between pd, nominal_ct and nominal_ct_frozen_nn is the model.
+
+``PretrainedRBF`` is an :class:`~torch_hri.inner.rbf.RBFCompensator` whose ``reset`` restores the
+checkpoint's weights Ŵ0 instead of zeros (the runners reset every controller before a run), so a
+frozen network keeps its weights and a warm-started adaptive one starts from them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Dict, Optional, Sequence
+
+import torch
+from torch import nn
+
+from ..inner.rbf import RBFCompensator
+from ..io import atomic_torch_save
+from ..validation import check_finite, check_tensor
+
+__all__ = ["NominalComputedTorque", "PretrainedRBF", "CHECKPOINT_FORMAT", "save_checkpoint", "load_checkpoint",
+           "load_compensator", "load_weights_into"]
+
+CHECKPOINT_FORMAT = "torch_hri.rbf_warmstart/1"
+
+
+def _vec(name: str, x, n: int, dtype) -> torch.Tensor:
+    t = torch.as_tensor(x, dtype=dtype).clone()
+    if t.dim() == 0:
+        t = t.expand(n).clone()
+    if t.shape != (n,) or not bool(torch.isfinite(t).all()) or not bool((t >= 0).all()):
+        raise ValueError(f"{name}: expected {n} finite values >= 0 (or a scalar), got {t.tolist()}")
+    return t
+
+
+class PretrainedRBF(RBFCompensator):
+    """RBFCompensator whose :meth:`reset` sets Ŵ ← Ŵ0 (broadcast over the batch) instead of 0.
+
+    ``W0: (G, l, k)`` is taken from the current weights by :meth:`set_initial_weights` (called by
+    :func:`load_compensator`); it is a plain attribute, not part of ``state_dict``, so the module's
+    checkpoints stay loadable by a plain RBFCompensator.
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.W0 = torch.zeros_like(self.W)
+
+    def set_initial_weights(self, W0: Optional[torch.Tensor] = None) -> None:
+        W0 = self.W if W0 is None else W0
+        if W0.shape[-3:] != self.W.shape[-3:]:
+            raise ValueError(f"W0: expected shape (..., {self.G}, {self.num_nodes}, {self.k}), got {tuple(W0.shape)}")
+        self.W0 = W0.reshape(W0.shape[-3:]).detach().clone().to(self.W)
+
+    def reset(self, batch_shape: Sequence[int] = ()) -> None:
+        self.W = self.W0.expand(tuple(batch_shape) + tuple(self.W0.shape)).clone()
+
+
+class NominalComputedTorque(nn.Module):
+    """PD + the nominal model's inverse dynamics at the reference acceleration (module docstring).
+
+    Args:
+        model: the nominal Panda (``rnea``, ``damping``, ``jacobian``).
+        K, D: (7,) PD gains (the franka_ros values of the PD baseline).
+        residual: optional frozen RBFCompensator (input mode "paper") trained on the residual target.
+        force_compensation: cancel the measured TCP force (−Jᵀf), as the ABLF law does.
+        damping_compensation: add the nominal joint damping D̂ q̇ (the file's ``damping``).
+        torque_limit: (7,) saturation (None: none).
+    Shapes: ``q, qd, q_r, qd_r, qdd_r: (B, 7)``, ``f: (B, 3)`` -> ``tau: (B, 7)``.
+    """
+
+    def __init__(self, model, K, D, residual: Optional[RBFCompensator] = None, force_compensation: bool = True,
+                 damping_compensation: bool = True, torque_limit=None, validate: bool = True,
+                 dtype: torch.dtype = torch.float64) -> None:
+        super().__init__()
+        self.model = model
+        n = self.n_dof = int(model.n_dof)
+        if residual is not None:
+            if residual.n_dof != n:
+                raise ValueError(f"residual: has {residual.n_dof} joints but the robot has {n}")
+            if residual.inputs != "paper":
+                raise ValueError(f"residual: expected input mode 'paper' (Z = [q, q̇, q̇, q̈_r]), got {residual.inputs!r}")
+        self.residual = residual
+        self.register_buffer("K", _vec("K", K, n, dtype))
+        self.register_buffer("D", _vec("D", D, n, dtype))
+        self.register_buffer("damping", torch.as_tensor(model.damping, dtype=dtype).clone() if damping_compensation
+                             else torch.zeros(n, dtype=dtype))
+        self.register_buffer("torque_limit", torch.full((n,), float("inf"), dtype=dtype) if torque_limit is None
+                             else _vec("torque_limit", torque_limit, n, dtype))
+        self.force_compensation = force_compensation
+        self.validate = validate
+
+    def forward(self, q, qd, q_r, qd_r, qdd_r, f) -> tuple[torch.Tensor, Dict[str, torch.Tensor]]:
+        if self.validate:
+            for name, x, w in (("q", q, 7), ("qd", qd, 7), ("q_r", q_r, 7), ("qd_r", qd_r, 7), ("qdd_r", qdd_r, 7),
+                               ("f", f, int(self.model.force_dim))):
+                check_tensor(name, x, (w,), dtype=self.K.dtype)
+                check_finite(name, x)
+        z1 = q - q_r
+        ed = qd - qd_r
+        tau = -self.K * z1 - self.D * ed + self.model.rnea(q, qd, qdd_r) + self.damping * qd
+        if self.force_compensation:
+            tau = tau - (f.unsqueeze(-2) @ self.model.jacobian(q)).squeeze(-2)
+        diag: Dict[str, torch.Tensor] = {"z1": z1, "z2": ed, "alpha": qd_r, "alpha_dot": qdd_r}
+        if self.residual is not None:
+            nn_out, S = self.residual({"q": q, "qd": qd, "alpha": qd, "alpha_dot": qdd_r})
+            tau = tau - nn_out
+            diag["S"] = S
+        else:
+            nn_out = torch.zeros_like(tau)
+        diag["nn_out"] = nn_out
+        lim = self.torque_limit
+        sat = torch.maximum(torch.minimum(tau, lim), -lim)
+        diag["tau_clipped"] = tau - sat
+        return sat, diag
+
+    def adapt(self, diag, dt: float) -> None:
+        """Frozen: no adaptation."""
+
+    def reset(self, batch_shape: Sequence[int] = ()) -> None:
+        if self.residual is not None:
+            self.residual.reset(batch_shape)
+
+
+# ------------------------------------------------------------------------------------------ checkpoints
+
+
+def _spec(comp: RBFCompensator) -> dict:
+    """Constructor arguments that rebuild ``comp`` (centres and normalisation included)."""
+    return {
+        "n_dof": comp.n_dof, "layout": comp.layout, "inputs": comp.inputs, "leakage": comp.leakage,
+        "centres": comp.rbf.centres.detach().cpu().clone(),
+        "variance": comp.rbf.variance.detach().cpu().clone(),
+        "offset": comp.rbf.offset.detach().cpu().clone(), "scale": comp.rbf.scale.detach().cpu().clone(),
+        "gamma": comp.gamma.detach().reshape(-1).cpu().clone(), "sigma": comp.sigma.detach().reshape(-1).cpu().clone(),
+    }
+
+
+def save_checkpoint(path: str | Path, networks: Dict[str, RBFCompensator], extra: Optional[dict] = None) -> Path:
+    """Atomically write ``{"format", "networks": {name: {"state_dict", "spec"}}, **extra}``.
+
+    Each ``state_dict`` is a plain :class:`RBFCompensator` state dict: centres, input offset/scale,
+    variance, Γ, σ and Ŵ, so ``RBFCompensator(...).load_state_dict(ckpt["networks"][name]["state_dict"])``
+    restores it (and refuses a network with another node count, joint count or normalisation).
+    """
+    payload = {"format": CHECKPOINT_FORMAT,
+               "networks": {k: {"state_dict": {n: v.detach().cpu().clone() if isinstance(v, torch.Tensor) else v
+                                               for n, v in c.state_dict().items()},
+                                "spec": _spec(c)} for k, c in networks.items()}}
+    payload.update(extra or {})
+    return atomic_torch_save(payload, path)
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"checkpoint '{p}' does not exist")
+    ck = torch.load(p, map_location="cpu", weights_only=False)
+    if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT or "networks" not in ck:
+        raise ValueError(f"checkpoint '{p}': not a {CHECKPOINT_FORMAT} file")
+    return ck
+
+
+def _network(ck: dict, name: str, path) -> dict:
+    nets = ck["networks"]
+    if name not in nets:
+        raise ValueError(f"checkpoint '{path}': has no network {name!r}; it holds {sorted(nets)}")
+    return nets[name]
+
+
+def load_weights_into(comp: RBFCompensator, path: str | Path, name: str, keep_gains: bool = True) -> RBFCompensator:
+    """Load network ``name`` of the checkpoint into an existing ``comp``.
+
+    Raises ValueError (naming the file) when the checkpoint's joint count, node count, input size or
+    input normalisation differ from ``comp``'s; ``comp`` is untouched then. ``keep_gains`` keeps
+    comp's own Γ and σ (online settings) instead of the stored ones.
+    """
+    ck = load_checkpoint(path)
+    sd = dict(_network(ck, name, path)["state_dict"])
+    if keep_gains:
+        sd["gamma"], sd["sigma"] = comp.gamma.clone(), comp.sigma.clone()
+    try:
+        comp.load_state_dict(sd)
+    except (ValueError, RuntimeError) as e:
+        raise ValueError(f"checkpoint '{path}' network {name!r} does not fit this controller's network: {e}") from None
+    if isinstance(comp, PretrainedRBF):
+        comp.set_initial_weights()
+    return comp
+
+
+def load_compensator(path: str | Path, name: str, *, gamma=None, sigma=None, adapt: bool = False, n_dof: int = 7,
+                     zero_weights: bool = False, dtype: torch.dtype = torch.float64) -> PretrainedRBF:
+    """Rebuild network ``name`` from its stored spec (centres, normalisation) and load its weights.
+
+    ``gamma, sigma``: online Γ, σ (default: the stored ones); ``adapt``: run the adaptive law;
+    ``zero_weights``: same network, Ŵ0 = 0 (the cold start). ``n_dof`` is checked against the file.
+    """
+    ck = load_checkpoint(path)
+    spec = _network(ck, name, path)["spec"]
+    if int(spec["n_dof"]) != n_dof:
+        raise ValueError(f"checkpoint '{path}' network {name!r}: has {spec['n_dof']} joints but the controller has {n_dof}")
+    comp = PretrainedRBF(int(spec["n_dof"]), layout=spec["layout"], inputs=spec["inputs"], centres=spec["centres"],
+                         variance=spec["variance"], offset=spec["offset"], scale=spec["scale"],
+                         gamma=spec["gamma"] if gamma is None else gamma, sigma=spec["sigma"] if sigma is None else sigma,
+                         leakage=spec["leakage"], adapt=adapt, dtype=dtype)
+    load_weights_into(comp, path, name, keep_gains=True)
+    if zero_weights:
+        comp.set_initial_weights(torch.zeros_like(comp.W0))
+        comp.reset()
+    return comp
