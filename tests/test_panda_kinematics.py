@@ -165,3 +165,15 @@ def test_jacobian_transpose_times_and_frame_cache(panda):
     qg = q.clone().requires_grad_(True)
     panda.gravity(qg).sum().backward()
     assert qg.grad is not None and qg.grad.abs().max() > 0
+
+
+def test_pk_parser_failure_is_reported_clearly(monkeypatch):
+    """The mujoco-4 failure mode of pk's MJCF builder (KeyError on joint types) becomes a clear error."""
+    import pytorch_kinematics as pk
+
+    def broken(*a, **k):
+        raise KeyError(np.int32(3))
+
+    monkeypatch.setattr(pk, "build_serial_chain_from_mjcf", broken)
+    with pytest.raises(RuntimeError, match="could not parse the MJCF with mujoco"):
+        Panda()

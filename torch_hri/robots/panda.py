@@ -113,7 +113,14 @@ class Panda:
 
             # The pk MJCF builder takes text (not a path) and only works with mujoco <= 3.3.x
             # (mujoco 4 enums break its joint-type map); pyproject pins that.
-            self.chain = pk.build_serial_chain_from_mjcf(self.xml, site)
+            try:
+                self.chain = pk.build_serial_chain_from_mjcf(self.xml, site)
+            except KeyError as e:  # the mujoco-4 enum failure inside pk's mjcf parser: say so, loudly
+                raise RuntimeError(
+                    f"pytorch-kinematics {getattr(pk, '__version__', '?')} could not parse the MJCF with mujoco "
+                    f"{mujoco.__version__} (KeyError {e}); its MJCF builder needs mujoco <= 3.3.x "
+                    f"(see pyproject.toml), or pass build_chain=False to use only the built-in kinematics"
+                ) from e
 
     # ------------------------------------------------------------------ parsing
     def _parse(self, m: mujoco.MjModel, site: str) -> None:
