@@ -12,7 +12,8 @@ For each batch size B, in the same process and on the same perturbed plant:
 - ``rollout``: ``mujoco.rollout`` of the same batch for the same number of steps in one call (the
   open-loop upper bound; no Python in the loop).
 
-Throughput is robot-steps per second; ``ratio`` = closed / bare (target >= 0.5 at B = 256). Latency
+Throughput is robot-steps per second; ``ratio`` = closed / bare (target >= 0.5 at B = 256), from the
+medians of alternating bare / closed segments (robust to a changing machine load). Latency
 (B = 1): wall time of one control step (controller forward + adapt) and of one full loop step,
 p50 / p99 over ``--latency-steps`` steps, against the real robot's 1 ms budget (target p99 <= 300 µs).
 Writes ``DIR/bench_panda.json``. Timings depend on the machine and its load: the JSON records the
@@ -45,65 +46,69 @@ def _steps_for(B: int, base: int) -> int:
     return max(50, base // max(1, B // 4)) if B > 4 else base
 
 
-def bench_batch(cfg, panda, ref, B: int, steps: int, controller: str, compile_: bool) -> dict:
+def bench_batch(cfg, panda, ref, B: int, steps: int, controller: str, compile_: bool, rounds: int = 5) -> dict:
+    """Throughputs for one batch size. Bare and closed-loop segments alternate for ``rounds`` rounds
+    and the medians are compared, so a change of machine load hits both alike."""
+    import mujoco
+    from mujoco import rollout as mjr
+
     plant = MujocoPlant(B, perturbation=PerturbationConfig(), seed=0, kinematics=panda)
     T = ref.q_r.shape[0]
     g_home = panda.gravity(panda.q_home).expand(B, 7).contiguous()
-    # bare MuJoCo through the plant
-    plant.reset(ref.q_r[0], ref.qd_r[0])
-    plant.step(g_home)
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        plant.step(g_home)
-    bare = B * steps / (time.perf_counter() - t0)
-    # raw mujoco.rollout, one call
-    from mujoco import rollout as mjr
-
-    models = plant.models
-    state = plant._state.copy()
-    ctrl = np.repeat(plant._ctrl, steps, axis=1)
-    ctrl[:, :, :7] = g_home.numpy()[:, None, :]
-    nthread = plant.n_threads if B >= 8 else 1
-    with mjr.Rollout(nthread=nthread) as r:
-        datas = [__import__("mujoco").MjData(models[0]) for _ in range(nthread)]
-        t0 = time.perf_counter()
-        r.rollout(models, datas, state, ctrl, control_spec=int(__import__("mujoco").mjtState.mjSTATE_CTRL
-                                                                 | __import__("mujoco").mjtState.mjSTATE_XFRC_APPLIED),
-                  nstep=steps)
-        raw = B * steps / (time.perf_counter() - t0)
-    # closed loop
     ctrls, _ = build_controllers(cfg, panda, ref, getattr(cfg, cfg.settings), [controller], validate=False)
     c = ctrls[controller]
     fwd = torch.compile(c.forward, dynamic=False) if compile_ else c.forward
     force = disturbance_fn(1.0)
-    q_r, qd_r, qdd_r = ref.q_r, ref.qd_r, ref.qdd_r
-    st = plant.reset(ref.q_r[0], ref.qd_r[0])
-    c.reset((B,))
-    ctrl_times = []
+    ctrl_times: list[float] = []
+    seg = max(10, steps // rounds)
 
-    def one_step(k: int, st):
-        tk = k * plant.dt
-        qr = q_r[k % T].expand(B, 7)
-        f = force(tk, st.q, st.qd)
-        t_c = time.perf_counter()
-        tau, diag = fwd(st.q, st.qd, qr, qd_r[k % T].expand(B, 7), qdd_r[k % T].expand(B, 7), f)
-        c.adapt(diag, plant.dt)
-        ctrl_times.append(time.perf_counter() - t_c)
-        return plant.step(tau, f)
-
-    with torch.no_grad():  # the control loop is not differentiated (MuJoCo is not differentiable)
-        for k in range(20):  # warm-up (and compilation)
-            st = one_step(k, st)
-        ctrl_times.clear()
+    def closed_segment(n: int) -> float:
+        st = plant.reset(ref.q_r[0], ref.qd_r[0])
+        c.reset((B,))
         t0 = time.perf_counter()
-        for k in range(steps):
-            st = one_step(20 + k, st)
-        closed = B * steps / (time.perf_counter() - t0)
+        with torch.no_grad():  # the control loop is not differentiated (MuJoCo is not differentiable)
+            for k in range(n):
+                kk = k % T
+                f = force(k * plant.dt, st.q, st.qd)
+                t_c = time.perf_counter()
+                tau, diag = fwd(st.q, st.qd, ref.q_r[kk].expand(B, 7), ref.qd_r[kk].expand(B, 7),
+                                ref.qdd_r[kk].expand(B, 7), f)
+                c.adapt(diag, plant.dt)
+                ctrl_times.append(time.perf_counter() - t_c)
+                st = plant.step(tau, f)
+        return B * n / (time.perf_counter() - t0)
+
+    def bare_segment(n: int) -> float:
+        plant.reset(ref.q_r[0], ref.qd_r[0])
+        t0 = time.perf_counter()
+        for _ in range(n):
+            plant.step(g_home)
+        return B * n / (time.perf_counter() - t0)
+
+    closed_segment(20)  # warm-up (and compilation)
+    bare_segment(5)
+    ctrl_times.clear()
+    bare, closed = [], []
+    for _ in range(rounds):
+        bare.append(bare_segment(seg))
+        closed.append(closed_segment(seg))
+    # raw mujoco.rollout of the same batch, all steps in one call (open-loop upper bound)
+    state = plant._state.copy()
+    ctrl = np.repeat(plant._ctrl, seg, axis=1)
+    ctrl[:, :, :7] = g_home.numpy()[:, None, :]
+    nthread = plant.n_threads if B >= 8 else 1
+    with mjr.Rollout(nthread=nthread) as r:
+        datas = [mujoco.MjData(plant.models[0]) for _ in range(nthread)]
+        t0 = time.perf_counter()
+        r.rollout(plant.models, datas, state, ctrl,
+                  control_spec=int(mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_XFRC_APPLIED), nstep=seg)
+        raw = B * seg / (time.perf_counter() - t0)
     plant.close()
     ct = np.array(ctrl_times) * 1e6
-    return {"B": B, "steps": steps, "bare_steps_per_s": bare, "closed_steps_per_s": closed,
-            "rollout_steps_per_s": raw, "ratio_closed_over_bare": closed / bare,
-            "controller_us_per_call_p50": float(np.percentile(ct, 50))}
+    b, cl = float(np.median(bare)), float(np.median(closed))
+    return {"B": B, "steps_per_round": seg, "rounds": rounds, "bare_steps_per_s": b, "closed_steps_per_s": cl,
+            "bare_rounds": bare, "closed_rounds": closed, "rollout_steps_per_s": raw,
+            "ratio_closed_over_bare": cl / b, "controller_us_per_call_p50": float(np.percentile(ct, 50))}
 
 
 def bench_latency(cfg, panda, ref, controller: str, n: int, compile_: bool) -> dict:
