@@ -11,6 +11,10 @@ recorded errors back to gains, network parameters and initial states.
 
 Shapes: ``q0, qd0: (B, n)`` (any leading batch dims, or ``(n,)``); recorded series
 ``(T, B, n)`` at the sample times t_k = k dt, k = 0 … T−1; final state ``(B, n)``.
+
+``reference(t) -> (q_r, q̇_r, q̈_r)`` and ``force(t) -> f`` must accept a tensor ``t`` of any
+shape ``(...)`` and return ``(..., n)`` / ``(..., m)`` (broadcasting against the batch): the loop
+tabulates them for all sample and half-sample times in one call.
 """
 
 from __future__ import annotations
@@ -131,8 +135,9 @@ def _num_steps(dt: float, t_final: float) -> int:
 
 
 def _initial(controller, q0, qd0, reference, force):
-    q_r, qd_r, qdd_r = reference(0.0)
-    f = force(0.0)
+    t0 = torch.zeros((), dtype=q0.dtype, device=q0.device)  # keeps the reference on q0's device
+    q_r, qd_r, qdd_r = reference(t0)
+    f = force(t0)
     batch = torch.broadcast_shapes(q0.shape, qd0.shape)[:-1]
     q0, qd0 = q0.expand(batch + q0.shape[-1:]), qd0.expand(batch + qd0.shape[-1:])
     # Validate once on the initial state (shapes, dtype, NaN, inside the barrier) before anything
