@@ -27,7 +27,7 @@ from .data import window_layout, window_vectors
 from .features import n_quad, pair_positions, quad_features, sym_kron, unvech, vech
 
 __all__ = ["BellmanData", "OPFBResult", "RankError", "form_sums", "solve_opfb", "greedy_gain",
-           "identifiable_rank", "METHODS"]
+           "identifiable_rank", "METHODS", "SUMS", "difference_basis"]
 
 METHODS = ("vi", "pi")
 
@@ -84,19 +84,48 @@ def _check_io(u, y, N):
     check_finite("y", y)
 
 
-def form_sums(u: torch.Tensor, y: torch.Tensor, N: int, *, rtol: float | None = None,
-              problem_chunk: int = 64, row_chunk: int = 2048) -> BellmanData:
-    """Stream the windows of B problems into the R factor of their monomial matrix Φ_v = QR.
+SUMS = ("gram", "qr")
 
-    u: (B, E, T, m) applied inputs, y: (B, E, T, p) measured outputs -> Rt (B, r, 190) with
-    RtᵀRt = Φ_vᵀΦ_v. Memory is bounded by problem_chunk × (row_chunk + 190) × 190 floats whatever
-    E·T is. A Householder QR, not the Gram matrix Φ_vᵀΦ_v: the Gram matrix squares the conditioning,
-    and at γ → 1, where the PI regressor is a difference of windows 1 ms apart, the gain learned from
-    a Gram factor (even after a Cholesky-QR2 second pass, since the rank is deficient) is wrong by
-    orders of magnitude on the paper's system (docs/outer_loop.md). ``rtol`` (default
-    eps·max(K, 190)) is the relative singular-value cutoff that sets the data's numerical rank.
+
+def difference_basis(m: int, p: int, N: int, dtype=torch.float64, device="cpu") -> torch.Tensor:
+    """D: (d_v, d_v) mapping v_k to [u_{k−1..k−N}; Δ⁰y_k; Δ¹y_k; …; Δ^N y_k] (backward differences).
+
+    Outputs sampled 1 ms apart are nearly collinear (y_{k−j} = y_k − j h ẏ + …), so the monomials of
+    the raw window are ill-conditioned by ~1/h² per pair; in the difference basis each column carries
+    one order of h and the column-equilibrated Gram matrix becomes well conditioned. D and D⁻¹ are
+    integer (binomial) matrices, so the change of basis is exact.
+    """
+    d = m * N + p * (N + 1)
+    D = torch.eye(d, dtype=dtype, device=device)
+    Dy = torch.zeros(N + 1, N + 1, dtype=dtype, device=device)
+    for j in range(N + 1):
+        for i in range(j + 1):
+            Dy[j, i] = (-1) ** i * math.comb(j, i)
+    for c in range(p):
+        idx = torch.tensor([m * N + p * j + c for j in range(N + 1)], device=device)
+        D[idx[:, None], idx[None, :]] = Dy
+    return D
+
+
+def form_sums(u: torch.Tensor, y: torch.Tensor, N: int, *, sums: Literal["gram", "qr"] = "gram",
+              rtol: float | None = None, problem_chunk: int = 64, row_chunk: int = 4096) -> BellmanData:
+    """Stream the windows of B problems into a factor Rt (B, r, 190) with RtᵀRt = Φ_vᵀΦ_v.
+
+    u: (B, E, T, m) applied inputs, y: (B, E, T, p) measured outputs. Memory is bounded by
+    problem_chunk × row_chunk × 190 floats whatever E·T is.
+
+    ``sums="gram"`` (default): one GEMM pass accumulating the Gram matrix of the monomials in the
+    backward-difference basis of ``difference_basis``, factored by a rank-revealing eigh after column
+    equilibration. In the raw basis a Gram matrix squares a conditioning of ~1/h² and the gain learned
+    at γ → 1 is wrong by orders of magnitude (docs/outer_loop.md); in the difference basis it is as
+    accurate as a Householder QR of the raw monomials. ``sums="qr"``: streamed Householder QR of the
+    raw monomials (the reference; several times slower on CPU).
+    ``rtol``: relative singular-value cutoff for the data's numerical rank (default eps·max(K, 190),
+    applied to squared singular values in the Gram path, to singular values in the QR path).
     """
     _check_io(u, y, N)
+    if sums not in SUMS:
+        raise ValueError(f"sums must be one of {list(SUMS)}, got {sums!r}")
     Bn, E, T, m = u.shape
     p = y.shape[-1]
     d_v = m * N + p * (N + 1)
@@ -106,19 +135,36 @@ def form_sums(u: torch.Tensor, y: torch.Tensor, N: int, *, rtol: float | None = 
     if K < unknowns:
         raise ValueError(f"u, y: {K} windows (E·(T−N) = {E}·({T}−{N})) are fewer than the {unknowns} unknowns of P̄; "
                          f"record more or longer episodes")
-    cut = rtol if rtol is not None else torch.finfo(u.dtype).eps * max(K, nf)
+    eps = torch.finfo(u.dtype).eps
+    cut = rtol if rtol is not None else eps * max(K, nf)
     Rt = u.new_zeros(Bn, nf, nf)
     ranks = torch.zeros(Bn, dtype=torch.long, device=u.device)
+    if sums == "gram":
+        D = difference_basis(m, p, N, u.dtype, u.device)
+        back = sym_kron(torch.linalg.inv(D)).transpose(-1, -2)  # Φ_v = Φ_Δ S(D⁻¹)ᵀ
     for b0 in range(0, Bn, problem_chunk):
         b1 = min(Bn, b0 + problem_chunk)
         v = window_vectors(u[b0:b1], y[b0:b1], N)
-        R = None
-        for r0 in range(0, K, row_chunk):
-            F = quad_features(v[:, r0:r0 + row_chunk])
-            R = torch.linalg.qr(F if R is None else torch.cat([R, F], 1), mode="r")[1]
-        s, Vh = torch.linalg.svd(R, full_matrices=False)[1:]
-        keep = s > s[:, :1] * cut
-        Rt[b0:b1, :R.shape[1]] = (s * keep)[..., None] * Vh
+        if sums == "qr":
+            R = None
+            for r0 in range(0, K, row_chunk):
+                F = quad_features(v[:, r0:r0 + row_chunk])
+                R = torch.linalg.qr(F if R is None else torch.cat([R, F], 1), mode="r")[1]
+            s, Vh = torch.linalg.svd(R, full_matrices=False)[1:]
+            keep = s > s[:, :1] * cut
+            Rt[b0:b1, :R.shape[1]] = (s * keep)[..., None] * Vh
+        else:
+            G = u.new_zeros(b1 - b0, nf, nf)
+            for r0 in range(0, K, row_chunk):
+                F = quad_features(v[:, r0:r0 + row_chunk] @ D.transpose(-1, -2))
+                G = G + F.transpose(-1, -2) @ F
+            dg = torch.diagonal(G, dim1=-2, dim2=-1)
+            sc = dg.clamp_min(dg.amax(-1, keepdim=True) * eps).sqrt()
+            lam, V = torch.linalg.eigh(G / (sc[..., :, None] * sc[..., None, :]))
+            lam, V = lam.flip(-1), V.flip(-1)
+            keep = lam > lam[:, :1] * (cut if rtol is None else rtol ** 2)
+            sq = torch.where(keep, lam.clamp_min(0).sqrt(), torch.zeros_like(lam))
+            Rt[b0:b1] = (sq[..., None] * V.transpose(-1, -2) * sc[..., None, :]) @ back
         ranks[b0:b1] = keep.sum(-1)
     r = int(ranks.max())
     return BellmanData(Rt[:, :r].contiguous(), K, ranks, m, p, N)
@@ -174,13 +220,15 @@ def _norm(X: torch.Tensor, kind: str) -> torch.Tensor:
 def solve_opfb(data: BellmanData, Q: torch.Tensor, R: torch.Tensor, gamma, *, method: Literal["vi", "pi"] = "vi",
                P0: torch.Tensor | float = 0.01, tol: float = 1e-3, max_iter: int = 500, state_dim: int = 4,
                rtol: float | None = None, norm: Literal["fro", "max", "spectral"] = "fro",
-               record_history: bool = False,
+               rel_tol: float = 0.0, record_history: bool = False,
                callback: Callable[[int, dict], None] | None = None) -> OPFBResult:
     """Value iteration (``vi``) or policy iteration (``pi``) with action substitution for B problems.
 
     Q: (B, p, p) output weight Q_d, R: (B, m, m) input weight R_d, gamma: scalar or (B,) in (0, 1];
-    P0: (B, l, l) or a scalar fill (paper: 0.01·ones). Stops per problem when ‖P̄^{j+1} − P̄^j‖ < tol
-    (``norm``: Frobenius by default; the paper's |·| is ambiguous). ``state_dim`` (n, known model order)
+    P0: (B, l, l) or a scalar fill (paper: 0.01·ones). Stops per problem when
+    ‖P̄^{j+1} − P̄^j‖ < tol + rel_tol·‖P̄^{j+1}‖ (``norm``: Frobenius by default; the paper's |·| is
+    ambiguous; rel_tol = 0 is the paper's absolute rule, which at γ → 1 and stiff environments lies
+    below the round-off floor ≈ eps·cond·‖P̄‖ of the least squares, so PI then never flags convergence). ``state_dim`` (n, known model order)
     sets the identifiable rank (n + mN)(n + mN + 1)/2 below which the data cannot determine P̄.
     Converged problems are frozen, so batched results equal per-problem ones. ``callback(j, stats)``
     is called after every iteration with stats = {"Pbar", "dP", "residual", "rank", "active"} ((B,) tensors).
@@ -193,6 +241,8 @@ def solve_opfb(data: BellmanData, Q: torch.Tensor, R: torch.Tensor, gamma, *, me
         raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
     if not (math.isfinite(tol) and tol > 0):
         raise ValueError(f"tol must be a finite number > 0, got {tol!r}")
+    if not (math.isfinite(rel_tol) and rel_tol >= 0):
+        raise ValueError(f"rel_tol must be a finite number >= 0, got {rel_tol!r}")
     Bn, m, p, N = data.batch, data.m, data.p, data.N
     Rt = data.Rt
     dt, dev = Rt.dtype, Rt.device
@@ -238,52 +288,52 @@ def solve_opfb(data: BellmanData, Q: torch.Tensor, R: torch.Tensor, gamma, *, me
         L = greedy_gain(Pb, R, g, m)
         return L, torch.cat([-L, eye_w], dim=-2)
 
-    Pi_w = Pz @ Aw if method == "vi" else None  # VI: θ^{j+1} = pinv(Az) Aw vech(M^j)
+    def bellman_residual(Pb):
+        # relative residual of the optimality equation (31) with the greedy policy (32), on the data
+        L, T = policy(Pb)
+        mv = vech(Qt + L.transpose(-1, -2) @ R @ L + gv * T.transpose(-1, -2) @ Pb @ T)[..., None]
+        rhs = Aw @ mv
+        r = torch.linalg.vector_norm((Az @ vech(Pb)[..., None] - rhs)[..., 0], dim=-1)
+        return r / torch.linalg.vector_norm(rhs[..., 0], dim=-1).clamp_min(1e-300)
+
+    Pi_w = Pz @ Aw if method == "vi" else None  # VI: θ^{j+1} = pinv(Az) Aw vech(M^j), formed once
     it = torch.zeros(Bn, dtype=torch.long, device=dev)
     done = torch.zeros(Bn, dtype=torch.bool, device=dev)
-    residual = torch.full((Bn,), float("nan"), dtype=dt, device=dev)
     rank, cond = rank_z.clone(), cond_z.clone()
-    hist = {"dP": [], "residual": [], "rank": [], "Pbar": []} if record_history else None
-    if hist is not None:
-        hist["Pbar"].append(P.clone())
+    watch = record_history or callback is not None
+    hist = {"dP": [], "residual": [], "rank": [], "Pbar": [P.clone()]} if record_history else None
     for j in range(max_iter):
         L, T = policy(P)
         LRL = L.transpose(-1, -2) @ R @ L
         if method == "vi":
-            M = Qt + LRL + gv * T.transpose(-1, -2) @ P @ T
-            mv = vech(M)[..., None]
-            theta = (Pi_w @ mv)[..., 0]
-            res = torch.linalg.vector_norm((Az @ theta[..., None] - Aw @ mv)[..., 0], dim=-1)
-            res = res / torch.linalg.vector_norm((Aw @ mv)[..., 0], dim=-1).clamp_min(1e-300)
-            rk, cd = rank_z, cond_z
+            theta = (Pi_w @ vech(Qt + LRL + gv * T.transpose(-1, -2) @ P @ T)[..., None])[..., 0]
         else:
             X = Az - gv * (Aw @ sym_kron(T).transpose(-1, -2))
-            rhs = Aw @ vech(Qt + LRL)[..., None]
             Xp, rk, cd = _tsvd(X, rtol)
-            theta = (Xp @ rhs)[..., 0]
-            res = torch.linalg.vector_norm((X @ theta[..., None] - rhs)[..., 0], dim=-1)
-            res = res / torch.linalg.vector_norm(rhs[..., 0], dim=-1).clamp_min(1e-300)
+            theta = (Xp @ (Aw @ vech(Qt + LRL)[..., None]))[..., 0]
         P_new = unvech(theta, l)
         dP = _norm(P_new - P, norm)
         act = ~done
         P = torch.where(act[:, None, None], P_new, P)
-        residual = torch.where(act, res, residual)
-        rank = torch.where(act, rk, rank)
-        cond = torch.where(act, cd, cond)
+        if method == "pi":
+            rank = torch.where(act, rk, rank)
+            cond = torch.where(act, cd, cond)
         it = it + act.long()
-        newly = act & (dP < tol)
-        done = done | newly
-        if callback is not None:
-            callback(j, {"Pbar": P, "dP": dP, "residual": residual, "rank": rank, "active": act})
-        if hist is not None:
-            hist["dP"].append(torch.where(act, dP, torch.zeros_like(dP)))
-            hist["residual"].append(residual.clone())
-            hist["rank"].append(rank.clone())
-            hist["Pbar"].append(P.clone())
+        done = done | (act & (dP < tol + rel_tol * _norm(P_new, norm)))
+        if watch:
+            stats = {"Pbar": P, "dP": torch.where(act, dP, torch.zeros_like(dP)), "residual": bellman_residual(P),
+                     "rank": rank, "active": act}
+            if callback is not None:
+                callback(j, stats)
+            if hist is not None:
+                for k in ("dP", "residual", "rank"):
+                    hist[k].append(stats[k].clone())
+                hist["Pbar"].append(P.clone())
         if bool(done.all()):
             break
         if not bool(torch.isfinite(P).all()):
             break  # a diverging problem (e.g. a destabilising policy) must not spin to max_iter
+    residual = bellman_residual(P)
     L, _ = policy(P)
     return OPFBResult(Pbar=P, L=L, iterations=it, converged=done & torch.isfinite(P).flatten(1).all(-1),
                       residual=residual, rank=rank, cond=cond, data_rank=data.data_rank, method=method,

@@ -61,6 +61,8 @@ class OPFBConfig:
     noise_std: float = 0.0        # output measurement noise (std)
     tol: float = 1e-3             # stop when ‖P̄^{j+1} − P̄^j‖ < tol (Sec. 4.2)
     max_iter: int = 500
+    rel_tol: float = 0.0          # extra relative stopping term: ‖ΔP̄‖ < tol + rel_tol·‖P̄‖ (0 = paper)
+    sums: str = "gram"            # gram (difference-basis Gram, fast) | qr (Householder reference)
     norm: str = "fro"             # fro | max | spectral: the norm of the stopping rule
     P0: float = 0.01              # P̄0 = P0·ones (Sec. 4.2)
     exploration: str = "sines"    # sines | gaussian | none
@@ -118,6 +120,10 @@ def validate(cfg: OPFBConfig) -> None:
         bad("steps", f"episodes of {cfg.steps} samples are too short for windows of N = {cfg.N}")
     if cfg.tol <= 0:
         bad("tol", f"must be > 0, got {cfg.tol}")
+    if not (math.isfinite(cfg.rel_tol) and cfg.rel_tol >= 0):
+        bad("rel_tol", f"must be finite and >= 0, got {cfg.rel_tol}")
+    if cfg.sums not in ("gram", "qr"):
+        bad("sums", f"must be 'gram' or 'qr', got {cfg.sums!r}")
     if cfg.max_iter < 1:
         bad("max_iter", f"must be >= 1, got {cfg.max_iter}")
     if cfg.eval_windows < 1:

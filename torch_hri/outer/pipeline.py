@@ -70,8 +70,8 @@ def run_opfb(cfg: OPFBConfig, *, batch: int = 1, callback: Callable[[int, dict],
     maps = window_maps(model.A, model.B, model.C, cfg.N)
     Theta = theta_matrix(model.A, model.B, model.C, cfg.N)
     eps = generate_data(cfg, model, g, gen)
-    data = form_sums(eps.u, eps.y, cfg.N)
+    data = form_sums(eps.u, eps.y, cfg.N, sums=cfg.sums)
     res = solve_opfb(data, model.Q, model.R, g, method=cfg.method, P0=cfg.P0, tol=cfg.tol, max_iter=cfg.max_iter,
-                     state_dim=model.n, norm=cfg.norm, record_history=record_history, callback=callback)
+                     rel_tol=cfg.rel_tol, state_dim=model.n, norm=cfg.norm, record_history=record_history, callback=callback)
     met = identifiable_metrics(res.Pbar, res.L, dare.P, dare.K, Theta, maps, n_test=cfg.eval_windows, generator=gen)
     return OPFBRun(model, g, dare, maps, Theta, eps, data, res, met)
