@@ -10,13 +10,13 @@ from .controllers import (CHECKPOINT_FORMAT, NominalComputedTorque, PretrainedRB
                           load_weights_into, save_checkpoint)
 from .dataset import PlantConfig, RecordConfig, RolloutDataset, make_disturbance, make_plant, record_rollouts
 from .filters import AccelerationFilterConfig, estimate_acceleration, savgol_coefficients, savgol_derivative
-from .fit import FitConfig, FitResult, fit_rbf, predict, regression_metrics, validation_mask
+from .fit import FitConfig, FitResult, fit_rbf, predict, regression_metrics, set_weights, validation_mask
 from .targets import TARGETS, network_input, network_signals, plant_inverse_dynamics, target
 
 __all__ = [
     "CHECKPOINT_FORMAT", "NominalComputedTorque", "PretrainedRBF", "load_checkpoint", "load_compensator",
     "load_weights_into", "save_checkpoint", "PlantConfig", "RecordConfig", "RolloutDataset", "make_disturbance",
     "make_plant", "record_rollouts", "AccelerationFilterConfig", "estimate_acceleration", "savgol_coefficients",
-    "savgol_derivative", "FitConfig", "FitResult", "fit_rbf", "predict", "regression_metrics", "validation_mask",
+    "savgol_derivative", "FitConfig", "FitResult", "fit_rbf", "predict", "regression_metrics", "set_weights", "validation_mask",
     "TARGETS", "network_input", "network_signals", "plant_inverse_dynamics", "target",
 ]

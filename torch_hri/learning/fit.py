@@ -39,7 +39,7 @@ from .dataset import RolloutDataset
 from .targets import network_input
 
 __all__ = ["FitConfig", "FitResult", "fit_rbf", "regression_metrics", "validation_mask", "input_normalisation",
-           "predict"]
+           "predict", "set_weights"]
 
 
 @dataclasses.dataclass
@@ -118,11 +118,21 @@ def _features(rbf: GaussianRBF, Z: torch.Tensor, chunk: int):
         yield i, rbf(Z[i:i + chunk].unsqueeze(-2))[..., 0, :]  # (c, l)
 
 
+def set_weights(comp: RBFCompensator, W: torch.Tensor) -> None:
+    """Install fitted weights ``W: (l, n)`` (S ↦ Wᵀ S) into a single-layout compensator, whatever its
+    internal weight layout ((G, l, k) or (G, k, l))."""
+    l, n = comp.num_nodes, comp.n_dof
+    if comp.layout != "single" or W.shape != (l, n):
+        raise ValueError(f"W: expected ({l}, {n}) for a single-layout network, got {tuple(W.shape)} ({comp.layout})")
+    shape = tuple(comp.W.shape[-3:])
+    comp.W = (W.T if shape == (1, n, l) else W).reshape(shape).to(comp.W).clone()
+
+
 def predict(comp: RBFCompensator, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor, chunk: int = 8192) -> torch.Tensor:
-    """Network output ŴᵀS at [q, q̇, q̇, q̈]: (N, 7) (the training slice)."""
+    """Network output ŴᵀS at [q, q̇, q̇, q̈]: (N, 7) (the training slice), through ``comp.output``."""
     Z = network_input(q, qd, qdd)
-    W = comp.W.reshape(comp.W.shape[-3:])[0]  # (l, 7)
-    return torch.cat([S @ W for _, S in _features(comp.rbf, Z, chunk)])
+    W = comp.W.reshape(comp.W.shape[-3:])
+    return torch.cat([comp.output(S.unsqueeze(-2), W) for _, S in _features(comp.rbf, Z, chunk)])
 
 
 def fit_rbf(ds: RolloutDataset, y: torch.Tensor, cfg: FitConfig, *, gamma=200.0, sigma=0.02, leakage: str = "e",
@@ -207,7 +217,7 @@ def fit_rbf(ds: RolloutDataset, y: torch.Tensor, cfg: FitConfig, *, gamma=200.0,
     _, v, r, W, res = best
     comp = RBFCompensator(7, layout="single", inputs="paper", centres=centres, variance=v, offset=offset, scale=scale,
                           gamma=gamma, sigma=sigma, leakage=leakage, adapt=False)
-    comp.W = W.reshape(1, cfg.nodes, 7).clone()
+    set_weights(comp, W)
     train_m = regression_metrics(ytr, predict(comp, ds.q[tr], ds.qd[tr], ds.qdd[tr], cfg.chunk))
     val_m = regression_metrics(yva, predict(comp, ds.q[va], ds.qd[va], ds.qdd[va], cfg.chunk))
     return FitResult(comp, v, r, train_m, val_m, history, converged=math.isfinite(res) and res < 1e-6, residual=res)
