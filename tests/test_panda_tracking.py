@@ -23,8 +23,12 @@ def test_short_run_writes_the_contract(tmp_path):
         assert isinstance(m["average_error"], float) and len(m["max_abs_error"]) == 7
         assert m["bounds_held"] is True and m["joint_limit_violations"] == 0
         assert m["samples"] == 300
-    # ordering already visible after 0.3 s: the learned ABLF tracks better than PD
-    assert res["controllers"]["ablf_nn"]["average_error"] < res["controllers"]["pd"]["average_error"]
+    # the table's ordering is already visible after 0.3 s (measured: 1.4e-3, 8.8e-4, 1.1e-4, 4.9e-5 rad)
+    e = {k: v["average_error"] for k, v in res["controllers"].items()}
+    assert e["ablf_nn"] < 0.5 * e["adaptive_nn"] and e["adaptive_nn"] < 0.5 * e["pid"] and e["pid"] < e["pd"]
+    assert e["ablf_nn"] <= 0.4 * e["pd"]
+    # and the network matters: the same ABLF without it is worse
+    assert res["ablations"]["ablf_no_nn"]["average_error"] > 1.5 * e["ablf_nn"]
     assert set(res["other_settings"]["controllers"]) == {"adaptive_nn", "ablf_nn"}
     assert "ablf_no_nn" in res["ablations"]
     for f in ("fig09_tcp_trajectory.png", "fig10_joint_errors.png", "fig11_average_error.png",
