@@ -116,3 +116,26 @@ def test_divergence_raises_and_keeps_last_good_state(threshold, tmp_path, monkey
     plant._state[0, 8] = 60.0
     with pytest.raises(SimulationDiverged, match=r"robots \[0\]|qd"):
         plant.step(torch.zeros(2, 7))
+
+
+def test_shared_kinematics_and_state_tensor_safety():
+    from torch_hri.robots.panda import Panda
+
+    panda = Panda(build_chain=False)
+    with pytest.raises(ValueError, match="same MJCF"):
+        MujocoPlant(1, kinematics=Panda(panda.xml.replace('pos="0 0 0.1034"', 'pos="0 0 0.2"'), build_chain=False))
+    shared = MujocoPlant(2, kinematics=panda)
+    own = MujocoPlant(2)
+    f = torch.tensor([[0.0, 3.0, -2.0], [1.0, 0.0, 4.0]], dtype=torch.float64)
+    for _ in range(3):
+        q = shared.q
+        panda.gravity(q)  # a controller's FK at the same q object (cache hit inside the plant step)
+        a = shared.step(torch.zeros(2, 7), f)
+        b = own.step(torch.zeros(2, 7), f)
+    assert torch.equal(a.q, b.q)
+    # a caller editing the handed-out state in place cannot corrupt the plant's lever arm
+    shared.q.add_(1.0)
+    own_q = own.q
+    a = shared.step(torch.zeros(2, 7), f)
+    b = own.step(torch.zeros(2, 7), f)
+    assert torch.equal(a.q, b.q) and not torch.equal(own_q, torch.zeros_like(own_q))
