@@ -73,10 +73,11 @@ def run_scenario(cfg: InnerLoopConfig, names: Optional[Sequence[str]] = None, pr
 
 def randomized_trials(cfg: InnerLoopConfig, n_trials: int, names: Sequence[str], t_final: Optional[float] = None,
                       seed: Optional[int] = None, frac: float = 0.9, force_max: float = 3.0, mass_spread: float = 0.3,
-                      progress: bool = True) -> dict:
+                      start: str = "rest", progress: bool = True) -> dict:
     """Constraint guarantee by randomized trials, all trials of a controller simulated as one batch.
 
-    Per trial: z1(0)_i = frac · u_i · (k_b,i if u_i > 0 else k_a,i), u ~ U(−1, 1) (q̇(0) = 0);
+    Per trial: z1(0)_i = frac · u_i · (k_b,i if u_i > 0 else k_a,i), u ~ U(−1, 1); q̇(0) = 0
+    (``start="rest"``, as in the paper) or q̇(0) = α(0) so that z2(0) = 0 (``start="smooth"``);
     force amplitude ~ U(0, force_max); m_i and I_i scaled by the same factor ~ U(1 ± mass_spread).
     The controllers see the true kinematics (Jᵀf) but not the masses; the oracle sees the true arm.
     """
@@ -100,8 +101,13 @@ def randomized_trials(cfg: InnerLoopConfig, n_trials: int, names: Sequence[str],
     q_r0 = ref(0.0)[0]
     z10 = frac * u * torch.where(u > 0, kb, ka)
     q0, qd0 = q_r0 + z10, torch.zeros(B, 2, dtype=dt)
+    if start == "smooth":
+        k = torch.as_tensor(cfg.ablf.k_i, dtype=dt)
+        qd0 = ref(0.0)[1] - k * (ka + z10) * (kb - z10) * z10  # α(0), eq. 35–36
+    elif start != "rest":
+        raise ValueError(f"--trials-start: expected 'rest' or 'smooth', got {start!r}")
     tf = cfg.sim.t_final if t_final is None else t_final
-    out = {"n_trials": B, "t_final": tf, "max_initial_error_fraction": frac, "force_amplitude_max": force_max,
+    out = {"n_trials": B, "t_final": tf, "start": start, "max_initial_error_fraction": frac, "force_amplitude_max": force_max,
            "mass_spread": mass_spread, "max_initial_abs_fraction_drawn": float((z10.abs() / torch.where(u > 0, kb, ka)).max()),
            "controllers": {}}
     for name in names:
@@ -202,6 +208,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--out", required=True, help="output directory")
     ap.add_argument("--trials", type=int, default=0, help="also run N randomized trials (0 = none)")
     ap.add_argument("--trials-t-final", type=float, default=None, help="horizon of each trial [s] (default sim.t_final)")
+    ap.add_argument("--trials-start", default="rest", choices=["rest", "smooth"],
+                    help="trial initial velocity: rest (q̇(0) = 0) or smooth (q̇(0) = α(0), z2(0) = 0)")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     cfg = config_from_args(InnerLoopConfig, args)
@@ -215,7 +223,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         "controllers": {name: metrics_json(summarize(r)) for name, r in results.items()},
     }
     if args.trials:
-        trials = randomized_trials(cfg, args.trials, cfg.controllers, args.trials_t_final, progress=not args.no_progress)
+        trials = randomized_trials(cfg, args.trials, cfg.controllers, args.trials_t_final, start=args.trials_start,
+                                   progress=not args.no_progress)
         atomic_write_json(trials, out / "trials.json")
         payload["trials"] = trials
     payload["wall_s"] = time.perf_counter() - t0
