@@ -57,6 +57,9 @@ def test_fast_fk_jacobian_jdot_match_mujoco(panda, mj_reference):
     assert (panda.jacobian6(Q) - jac).abs().max() < 1e-12
     Jd = panda.jacobian_dot(Q, QD)
     assert (Jd - jacd).abs().max() < 1e-10
+    assert (panda.jacobian_dot(Q, QD, method="jvp") - jacd).abs().max() < 1e-10
+    with pytest.raises(ValueError, match="method"):
+        panda.jacobian_dot(Q, QD, method="fd")
 
 
 def test_pytorch_kinematics_chain_matches_mujoco(panda, mj_reference):

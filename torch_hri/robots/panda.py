@@ -9,8 +9,8 @@ the same file :class:`torch_hri.sim.MujocoPlant` simulates.
   read from MuJoCo's *compiled* model of the same text (float64 offsets, no float32 parser round-off):
   every joint is a hinge about its body's local z axis at the body origin, so a joint transform is a
   fixed 4x4 times Rz(q_i) and the geometric Jacobian column i is [z_i x (p - p_i); z_i].
-- J̇ is the directional derivative of J along q̇ (``torch.func.jvp``), so it is exact and
-  differentiable.
+- J̇ in closed form from the same FK pass (default), or as the directional derivative of J along q̇
+  (``torch.func.jvp``, the reference); both exact and differentiable.
 - Dynamics (the controller's *nominal* model; the plant is perturbed separately):
   M(q) from the body COM Jacobians (composite form of CRBA), G(q) in closed form, the bias
   C(q, q̇)q̇ + G(q) and inverse dynamics by a batched recursive Newton-Euler pass, and a Coriolis
@@ -331,10 +331,34 @@ class Panda:
             tau = tau + (z * f[..., None, 3:]).sum(-1)
         return tau
 
-    def jacobian_dot(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
-        """J̇(q, q̇) = dJ/dt along q̇: (..., 6, 7), by forward-mode AD (torch.func.jvp)."""
+    def jacobian_dot(self, q: torch.Tensor, qd: torch.Tensor, method: str = "analytic") -> torch.Tensor:
+        """J̇(q, q̇) = dJ/dt along q̇: (..., 6, 7).
+
+        ``method="jvp"``: forward-mode AD of :meth:`jacobian6` (``torch.func.jvp``), the reference.
+        ``method="analytic"`` (default, one FK pass, ~10 ops): with ω_i = Σ_{k≤i} z_k q̇_k,
+        ż_i = ω_i x z_i, ṗ_i = Σ_{k<i} z_k q̇_k x (p_i − p_k) and ṗ_e = J_v q̇,
+        J̇_v,i = ż_i x (p_e − p_i) + z_i x (ṗ_e − ṗ_i), J̇_ω,i = ż_i. Both are tested against mj_jacDot.
+        """
         check_tensor("qd", qd, (7,))
-        return torch.func.jvp(self.jacobian6, (q,), (qd,))[1]
+        if method == "jvp":
+            return torch.func.jvp(self.jacobian6, (q,), (qd,))[1]
+        if method != "analytic":
+            raise ValueError(f"method: expected 'analytic' or 'jvp', got {method!r}")
+        frames = self.joint_frames(q)
+        z = frames[..., :3, 2]
+        p = frames[..., :3, 3]
+        pe = (frames[..., -1, :, :] @ self._const(q)["T_tail"])[..., :3, 3]
+        cross = lambda a, b: torch.linalg.cross(a, b, dim=-1)  # noqa: E731
+        zq = z * qd[..., None]  # (..., 7, 3) joint angular-velocity contributions
+        w = torch.cumsum(zq, dim=-2)  # ω_i, inclusive
+        zd = cross(w, z)
+        czp = cross(zq, p)
+        W_ex = w - zq  # Σ_{k<i} z_k q̇_k
+        C_ex = torch.cumsum(czp, dim=-2) - czp
+        pd_i = cross(W_ex, p) - C_ex  # Σ_{k<i} zq_k x (p_i − p_k)
+        ve = cross(w[..., -1, :], pe) - czp.sum(-2)  # Σ_k zq_k x (p_e − p_k)
+        jv = cross(zd, pe[..., None, :] - p) + cross(z, ve[..., None, :] - pd_i)
+        return torch.cat([jv, zd], dim=-1).transpose(-1, -2)
 
     def tcp_velocity(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
         """TCP twist [v; ω] = J q̇: (..., 6)."""
