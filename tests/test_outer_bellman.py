@@ -128,7 +128,7 @@ def test_batched_equals_per_problem(random24):
             ri = solve_opfb(data.select(i), model.Q[i:i + 1], model.R[i:i + 1], gam[i:i + 1], **kw)
             assert int(ri.iterations) == int(rb.iterations[i])
             rel = (ri.Pbar[0] - rb.Pbar[i]).norm() / rb.Pbar[i].norm()
-            assert float(rel) < 1e-9
+            assert float(rel) < 1e-6  # round-off times the LS conditioning (~1e9 for PI at γ = 1)
             Ki, _ = recover_K(ri.L, window_maps(model.A[i:i + 1], model.B[i:i + 1], model.C[i:i + 1], N))
             Kb, _ = recover_K(rb.L[i:i + 1], window_maps(model.A[i:i + 1], model.B[i:i + 1], model.C[i:i + 1], N))
             assert float((Ki - Kb).norm() / Kb.norm()) < 1e-7
