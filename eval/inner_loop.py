@@ -120,7 +120,8 @@ def randomized_trials(cfg: InnerLoopConfig, n_trials: int, names: Sequence[str],
         out["controllers"][name] = {
             "violations": int((~res.bounds_held).sum()),
             "nonfinite": int((~res.finite).sum()),
-            "min_margin": float(mm.min()),
+            # diverged trials have NaN margins; they are counted in "violations"/"nonfinite"
+            "min_margin": float(mm[torch.isfinite(mm)].min()) if bool(torch.isfinite(mm).any()) else float("nan"),
             "worst_trial": worst,
             "worst_trial_initial_z1": [float(x) for x in z10[worst]],
             "peak_torque": float(res.peak_torque.max()),
