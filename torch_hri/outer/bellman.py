@@ -108,7 +108,7 @@ def difference_basis(m: int, p: int, N: int, dtype=torch.float64, device="cpu") 
 
 
 def form_sums(u: torch.Tensor, y: torch.Tensor, N: int, *, sums: Literal["gram", "qr"] = "gram",
-              rtol: float | None = None, problem_chunk: int = 64, row_chunk: int = 4096) -> BellmanData:
+              rtol: float | None = None, problem_chunk: int = 8, row_chunk: int = 2048) -> BellmanData:
     """Stream the windows of B problems into a factor Rt (B, r, 190) with RtᵀRt = Φ_vᵀΦ_v.
 
     u: (B, E, T, m) applied inputs, y: (B, E, T, p) measured outputs. Memory is bounded by

@@ -27,9 +27,14 @@ def _weights(i, j, dtype, device):
 
 
 def quad_features(x: torch.Tensor) -> torch.Tensor:
-    """φ(x): (..., d) -> (..., d(d+1)/2)."""
-    i, j = triu_pairs(x.shape[-1], x.device)
-    return x[..., i] * x[..., j] * _weights(i, j, x.dtype, x.device)
+    """φ(x): (..., d) -> (..., d(d+1)/2), rows of the upper triangle of x xᵀ in order.
+
+    Built from d contiguous slices rather than two gathers: it is the inner loop of the data sums and
+    gathers on the last dimension are several times slower on CPU."""
+    d = x.shape[-1]
+    i, j = triu_pairs(d, x.device)
+    out = torch.cat([x[..., a:a + 1] * x[..., a:] for a in range(d)], dim=-1)
+    return out.mul_(_weights(i, j, x.dtype, x.device)) if not out.requires_grad else out * _weights(i, j, x.dtype, x.device)
 
 
 def vech(P: torch.Tensor) -> torch.Tensor:
