@@ -22,10 +22,12 @@ ablf:             # the Panda issue's ABLF gains and eq. 39 joint-limit bounds (
   bound_margin: 0.05
   pinv: damped
   eps: 1.0e-3
-adaptive:         # eq. 48 online law for ablf_nn_warm / ablf_nn_cold (Sec. 5: Γ = 200 I, σ = 0.02)
-  gamma: 200.0
+adaptive:         # eq. 48 online law for ablf_nn_warm / ablf_nn_cold. Sec. 5 has Γ = 200 I, σ = 0.02; with the
+  # fitted network ‖S‖² ≈ 700, so Γ = 200 I gives Γ‖S‖² ≈ 1.4e5 /s; γ = 3 left the bounds in 1 s trials.
+  gamma: 0.1      # ours: Γ‖S‖² ≈ 70 /s
   sigma: 0.02
 first_window_s: 1.0
+input_clip: 1.0   # network inputs clipped to the fitted box (see torch_hri.learning.PretrainedRBF); 0 = off
 threads: 0
 output:
   plots: true

@@ -34,6 +34,8 @@ fit:
   subsample: 8
   range_margin: 0.1
   scale_floor: 1.0e-3
+  slots_off: [qd]      # Z = [q, q̇, α, α̇] with the q̇ slot normalised out: the network reads (q, α, α̇)
+  off_scale: 1.0e+6
   seed: 0
   chunk: 8192
 online:           # adaptive-law settings stored with the networks (the paper's Sec. 5 Γ, σ)

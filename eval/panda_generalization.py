@@ -18,6 +18,10 @@ Controllers (same feedback gains within each family, NO adaptation unless named 
 * ``ablf_nn_cold``          the same network and law, Ŵ(0) = 0
 * ``ablf_nominal_gravity``  (context) ABLF without network + nominal Ĝ(q), as in the Panda issue
 
+Each controller's log and metrics are cached in DIR2/runs/NAME.pt (keyed by the config and the
+checkpoint file), so an interrupted comparison resumes where it stopped. A diverged simulation is
+reported as ``"diverged": true`` instead of aborting.
+
 Writes DIR2/result.json ``{"controllers": {name: metrics}}`` with the Panda issue's metrics
 (torch_hri.tasks.runner.tracking_metrics), ``average_error_first_second`` (mean |q − q_r| over the
 first ``first_window_s`` seconds), ``effective_gain`` (Γ‖S(Z)‖² along the run: mean / max / final)
@@ -40,9 +44,10 @@ from torch_hri.baselines import GravityCompensated, PDGravity
 from torch_hri.cli import run_cli
 from torch_hri.config import add_config_arguments, config_from_args, to_dict
 from torch_hri.inner import ABLFController, AsymmetricBarrier
-from torch_hri.io import atomic_write_json, atomic_write_text
+from torch_hri.io import atomic_torch_save, atomic_write_json, atomic_write_text
 from torch_hri.learning import NominalComputedTorque, PlantConfig, load_checkpoint, load_compensator, make_disturbance, make_plant
 from torch_hri.robots.panda import Panda
+from torch_hri.sim.mujoco_plant import SimulationDiverged
 from torch_hri.tasks.runner import run_tracking, tracking_metrics
 from torch_hri.tasks.sinusoid import SinusoidConfig, SinusoidTask
 
@@ -82,7 +87,10 @@ class ABLFConfig:
 class AdaptiveConfig:
     """Online law for ablf_nn_warm / ablf_nn_cold (eq. 48, e-modification by default)."""
 
-    gamma: float = 200.0
+    # Γ = γ I. The paper's γ = 200 was set for 16 corner nodes with ‖S‖ ≈ 0; for the fitted network
+    # ‖S‖² ≈ 700 along the motion, so Γ = 200 I gives Γ‖S‖² ≈ 1.4e5 s⁻¹. In 1 s trials γ = 3
+    # (Γ‖S‖² ≈ 2e3) already drove both runs out of the bounds; γ = 0.1 (Γ‖S‖² ≈ 70 s⁻¹) is ours.
+    gamma: float = 0.1
     sigma: float = 0.02
 
 
@@ -105,6 +113,7 @@ class GeneralizationConfig:
     ablf: ABLFConfig = dataclasses.field(default_factory=ABLFConfig)
     adaptive: AdaptiveConfig = dataclasses.field(default_factory=AdaptiveConfig)
     first_window_s: float = 1.0
+    input_clip: float = 1.0  # normalised-input clip of the loaded networks (PretrainedRBF); <= 0: off
     threads: int = 0
     output: OutputConfig = dataclasses.field(default_factory=OutputConfig)
 
@@ -132,7 +141,8 @@ def build_controller(name: str, cfg: GeneralizationConfig, panda: Panda, barrier
         adapt = name in ADAPTIVE
         comp = load_compensator(checkpoint, needs[name], adapt=adapt,
                                 gamma=cfg.adaptive.gamma if adapt else None, sigma=cfg.adaptive.sigma if adapt else None,
-                                zero_weights=name == "ablf_nn_cold")
+                                zero_weights=name == "ablf_nn_cold",
+                                input_clip=cfg.input_clip if cfg.input_clip > 0 else None)
     if name == "pd":
         return PDGravity(panda, K=cfg.pd.K, D=cfg.pd.D, torque_limit=lim, validate=False)
     if name in ("nominal_ct", "nominal_ct_frozen_nn"):
@@ -149,7 +159,16 @@ def build_controller(name: str, cfg: GeneralizationConfig, panda: Panda, barrier
 
 
 def run_one(name: str, controller, plant, ref, barrier, cfg: GeneralizationConfig, writer=None):
-    """Run and score one controller; returns (log, metrics)."""
+    """Run and score one controller; returns (log, metrics). A diverged simulation is reported
+    (``"diverged": true`` and the error) instead of aborting the comparison; its log is None."""
+    try:
+        return _run_one(name, controller, plant, ref, barrier, cfg, writer)
+    except SimulationDiverged as e:
+        return None, {"diverged": True, "error": str(e), "average_error": float("inf"),
+                      "average_error_first_second": float("inf"), "bounds_held": False}
+
+
+def _run_one(name: str, controller, plant, ref, barrier, cfg: GeneralizationConfig, writer=None):
     first = int(round(cfg.first_window_s / plant.dt))
     comp = getattr(controller, "compensator", None) or getattr(controller, "residual", None)
     adapting = comp is not None and comp.adapt_enabled
@@ -168,6 +187,7 @@ def run_one(name: str, controller, plant, ref, barrier, cfg: GeneralizationConfi
                        bounds_fn=lambda q_r: barrier.bounds(q_r), on_step=on_step, progress=cfg.output.progress,
                        desc=name)
     m = tracking_metrics(log, plant.q_min, plant.q_max)
+    m["diverged"] = False
     m["average_error_first_second"] = float(log.z1[:first].abs().mean())
     m["average_error_after_first_second"] = float(log.z1[first:].abs().mean()) if log.z1.shape[0] > first else None
     m["max_abs_nn_out"] = log.nn_out.abs().amax(dim=(0, 1)).tolist()
@@ -276,9 +296,26 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         writer = SummaryWriter(str(out / "tb"))
     metrics, logs = {}, {}
+    cache_dir = out / "runs"
+    cache_dir.mkdir(exist_ok=True)
+    ck_stat = Path(args.checkpoint).stat() if args.checkpoint else None
+    base_key = {k: v for k, v in to_dict(cfg).items() if k not in ("controllers", "output", "threads")}
+    base_key["checkpoint"] = [str(Path(args.checkpoint).resolve()), ck_stat.st_size, ck_stat.st_mtime] if ck_stat else None
     for name, c in ctrls.items():
-        log, mm = run_one(name, c, plant, ref, barrier, cfg, writer)
-        metrics[name], logs[name] = mm, log
+        cache = cache_dir / f"{name}.pt"
+        hit = torch.load(cache, weights_only=False) if cache.is_file() else None
+        if hit is not None and hit.get("key") == base_key:
+            log, mm = hit["log"], hit["metrics"]  # resume: this controller already ran with these settings
+            print(f"{name:22s} (reused {cache})", flush=True)
+        else:
+            log, mm = run_one(name, c, plant, ref, barrier, cfg, writer)
+            atomic_torch_save({"key": base_key, "log": log, "metrics": mm}, cache)
+        metrics[name] = mm
+        if log is not None:
+            logs[name] = log
+        if mm.get("diverged"):
+            print(f"{name:22s} DIVERGED: {mm['error']}", flush=True)
+            continue
         print(f"{name:22s} average error {mm['average_error']:.6f} rad  first second {mm['average_error_first_second']:.6f}  "
               f"bounds held {mm['bounds_held']}  limit violations {mm['joint_limit_violations']}  "
               f"saturation {mm['torque_saturation_fraction']:.4f}", flush=True)
@@ -318,6 +355,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     print("| controller | average error [rad] | first second [rad] | error variance [rad²] | max |e| [rad] | bounds held | joint-limit violations | torque saturation |")
     print("|---|---|---|---|---|---|---|---|")
     for name, mm in metrics.items():
+        if mm.get("diverged"):
+            print(f"| {name} | diverged | | | | | | |")
+            continue
         print(f"| {name} | {mm['average_error']:.3e} | {mm['average_error_first_second']:.3e} | {mm['error_variance']:.3e} | "
               f"{max(mm['max_abs_error']):.3e} | {mm['bounds_held']} | {mm['joint_limit_violations']} | "
               f"{mm['torque_saturation_fraction']:.4f} |")

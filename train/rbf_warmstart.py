@@ -112,7 +112,7 @@ def _plot(path: Path, t: torch.Tensor, curves: dict, title: str) -> None:
         y, yh, r2 = curves[name]
         for j in range(7):
             ax = axs[j, c]
-            ax.plot(t, y[:, j], "k", lw=1.0, label="true (logged τ + Jᵀf)")
+            ax.plot(t, y[:, j], "k", lw=1.0, label="true target (from the logged τ, f and SG q̈)")
             ax.plot(t, yh[:, j], "tab:red", lw=0.8, ls="--", label="network (frozen)")
             ax.set_ylabel(f"joint {j + 1} [N·m]")
         axs[0, c].set_title(f"{name}: held-out R² = {r2:.3f}")

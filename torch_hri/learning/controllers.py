@@ -43,16 +43,36 @@ def _vec(name: str, x, n: int, dtype) -> torch.Tensor:
 
 
 class PretrainedRBF(RBFCompensator):
-    """RBFCompensator whose :meth:`reset` sets Ŵ ← Ŵ0 (broadcast over the batch) instead of 0.
+    """RBFCompensator whose :meth:`reset` sets Ŵ ← Ŵ0 (broadcast over the batch) instead of 0, and
+    whose inputs are clipped to the fitted operating region.
 
-    ``W0: (G, l, k)`` is taken from the current weights by :meth:`set_initial_weights` (called by
-    :func:`load_compensator`); it is a plain attribute, not part of ``state_dict``, so the module's
-    checkpoints stay loadable by a plain RBFCompensator.
+    ``W0`` (the weights' shape without batch dims) is taken from the current weights by
+    :meth:`set_initial_weights` (called by :func:`load_compensator`); it is a plain attribute, not
+    part of ``state_dict``, so the module's checkpoints stay loadable by a plain RBFCompensator.
+
+    ``input_clip`` (default 1.0): each normalised input u = (Z − offset)/scale is clamped to
+    [−input_clip, input_clip] before the basis, i.e. Z is kept inside the box the training data fill
+    (with the fit's range margin). Why: in the ABLF loop α̇ = q̈_r − T'(z1)(q̇ − q̇_r) carries the
+    high-gain term T' ≈ k_i k_a k_b (≈ 400 s⁻¹ with the joint-limit bounds), so α̇ leaves the range of
+    the logged q̈ by an order of magnitude during transients; unclipped, every Gaussian vanishes
+    there, the compensation (gravity included) drops to 0 and the error grows further. Clipped, the
+    network returns its value at the edge of what it has seen. ``None`` turns clipping off.
     """
 
-    def __init__(self, *args, **kwargs) -> None:
+    def __init__(self, *args, input_clip: Optional[float] = 1.0, **kwargs) -> None:
         super().__init__(*args, **kwargs)
+        if input_clip is not None and not input_clip > 0:
+            raise ValueError(f"input_clip: must be > 0 or None, got {input_clip}")
+        self.input_clip = input_clip
         self.W0 = torch.zeros_like(self.W)
+
+    def build_input(self, signals: dict[str, torch.Tensor]) -> torch.Tensor:
+        Z = super().build_input(signals)
+        if self.input_clip is None:
+            return Z
+        half = self.input_clip * self.rbf.scale
+        off = self.rbf.offset
+        return torch.maximum(torch.minimum(Z, off + half), off - half)
 
     def set_initial_weights(self, W0: Optional[torch.Tensor] = None) -> None:
         W0 = self.W if W0 is None else W0
@@ -197,11 +217,13 @@ def load_weights_into(comp: RBFCompensator, path: str | Path, name: str, keep_ga
 
 
 def load_compensator(path: str | Path, name: str, *, gamma=None, sigma=None, adapt: bool = False, n_dof: int = 7,
-                     zero_weights: bool = False, dtype: torch.dtype = torch.float64) -> PretrainedRBF:
+                     zero_weights: bool = False, input_clip: Optional[float] = 1.0,
+                     dtype: torch.dtype = torch.float64) -> PretrainedRBF:
     """Rebuild network ``name`` from its stored spec (centres, normalisation) and load its weights.
 
     ``gamma, sigma``: online Γ, σ (default: the stored ones); ``adapt``: run the adaptive law;
-    ``zero_weights``: same network, Ŵ0 = 0 (the cold start). ``n_dof`` is checked against the file.
+    ``zero_weights``: same network, Ŵ0 = 0 (the cold start); ``input_clip``: see :class:`PretrainedRBF`.
+    ``n_dof`` is checked against the file.
     """
     ck = load_checkpoint(path)
     spec = _network(ck, name, path)["spec"]
@@ -210,7 +232,7 @@ def load_compensator(path: str | Path, name: str, *, gamma=None, sigma=None, ada
     comp = PretrainedRBF(int(spec["n_dof"]), layout=spec["layout"], inputs=spec["inputs"], centres=spec["centres"],
                          variance=spec["variance"], offset=spec["offset"], scale=spec["scale"],
                          gamma=spec["gamma"] if gamma is None else gamma, sigma=spec["sigma"] if sigma is None else sigma,
-                         leakage=spec["leakage"], adapt=adapt, dtype=dtype)
+                         leakage=spec["leakage"], adapt=adapt, input_clip=input_clip, dtype=dtype)
     load_weights_into(comp, path, name, keep_gains=True)
     if zero_weights:
         comp.set_initial_weights(torch.zeros_like(comp.W0))

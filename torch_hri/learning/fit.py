@@ -14,6 +14,7 @@ Layout and normalisation (part of the checkpoint):
 * inputs u = (Z − offset)/scale with offset = the centre of the training range per input and
   scale = half the range × (1 + ``range_margin``) (floored at ``scale_floor``), so the training
   data fill [−1, 1]^d;
+* ``slots_off``: slots whose scale is set huge (the slot is normalised out), default q̇ — see FitConfig;
 * ``centres = "data"``: ``nodes`` distinct training inputs drawn at random (seeded), i.e. nodes
   where the robot operates (a 28-D grid is out of the question: 3^28 nodes);
   ``"uniform"``: uniform in [−1, 1]^d.
@@ -42,6 +43,10 @@ __all__ = ["FitConfig", "FitResult", "fit_rbf", "regression_metrics", "validatio
            "predict", "set_weights"]
 
 
+#: the input slots of Z = [q, q̇, α, α̇] (7 dims each, in this order)
+SLOTS = ("q", "qd", "alpha", "alpha_dot")
+
+
 @dataclasses.dataclass
 class FitConfig:
     nodes: int = 1024
@@ -53,6 +58,12 @@ class FitConfig:
     subsample: int = 4  # use every k-th sample (1 kHz logs are highly redundant)
     range_margin: float = 0.1
     scale_floor: float = 1e-3
+    # input slots normalised out (scale ``off_scale``, so u ≈ 0 there): the network then reads
+    # F(q, α, α̇). With "qd" off, F learned on α = q̇, α̇ = q̈ is −h(q, α, α̇) with h the plant's inverse
+    # dynamics — a smooth function of the slots the ABLF actually varies (α = q̇_r − T(z1)), instead of
+    # a fit that only holds on the slice α = q̇ (which the ABLF leaves by T(z1)).
+    slots_off: list[str] = dataclasses.field(default_factory=lambda: ["qd"])
+    off_scale: float = 1e6
     seed: int = 0
     chunk: int = 8192
 
@@ -67,6 +78,11 @@ class FitConfig:
             raise ValueError(f"fit.ridges: expected a non-empty list of values >= 0, got {self.ridges}")
         if not 0 < self.val_fraction < 1:
             raise ValueError(f"fit.val_fraction: must be in (0, 1), got {self.val_fraction}")
+        bad = [x for x in self.slots_off if x not in SLOTS]
+        if bad or len(set(self.slots_off)) == len(SLOTS):
+            raise ValueError(f"fit.slots_off: expected a proper subset of {list(SLOTS)}, got {self.slots_off}")
+        if not self.off_scale > 0:
+            raise ValueError(f"fit.off_scale: must be > 0, got {self.off_scale}")
         if not self.val_block_s > 0 or self.subsample < 1 or self.chunk < 1:
             raise ValueError("fit.val_block_s must be > 0, fit.subsample and fit.chunk >= 1")
 
@@ -158,6 +174,9 @@ def fit_rbf(ds: RolloutDataset, y: torch.Tensor, cfg: FitConfig, *, gamma=200.0,
     y = y.to(dtype)
     Ztr, ytr, Zva, yva = Z[tr], y[tr], Z[va], y[va]
     offset, scale = input_normalisation(Ztr, cfg.range_margin, cfg.scale_floor)
+    for slot in cfg.slots_off:
+        i = SLOTS.index(slot) * 7
+        offset[i:i + 7], scale[i:i + 7] = 0.0, cfg.off_scale
     gen = torch.Generator().manual_seed(cfg.seed)
     d = Z.shape[1]
     if cfg.centres == "data":
