@@ -5,7 +5,8 @@
 Each step simulates ``train.batch`` closed-loop runs of ``train.horizon`` seconds of the
 sampled-data loop (sim.q0 plus seeded random initial errors within ``train.init_fraction`` of the
 bounds), differentiates
-``loss = mean_t ‖z1‖² [rad²] + train.torque_weight · mean_t ‖τ‖² [N² m²]`` through the RK4 plant,
+``loss = mean_t ‖z1‖² [rad²] + train.torque_weight · mean_t ‖τ‖² [N² m²]`` (over t ≥ train.loss_start)
+through the RK4 plant,
 the controller and the adaptive law, and takes an Adam step on the parameters named in
 ``train.learn`` ⊂ {K2, k_i, variance, scale, offset}. Gains, widths and scales stay positive
 through their log-parametrisation. TensorBoard under ``DIR/tb``, atomic checkpoints
@@ -45,6 +46,7 @@ class TrainSection:
     batch: int = 4
     init_fraction: float = 0.5
     torque_weight: float = 1e-4
+    loss_start: float = 0.0  # seconds: the loss averages only samples with t >= loss_start (skip the transient)
     grad_clip: float = 1.0
     learn: list[str] = field(default_factory=lambda: ["K2", "k_i", "variance", "scale"])
     checkpoint_every: int = 5
@@ -100,9 +102,10 @@ def _resume_key(cfg_dict: dict) -> dict:
     return d
 
 
-def _loss(res, w: float):
-    z = (res.z1 ** 2).sum(-1).mean()
-    t = (res.tau ** 2).sum(-1).mean()
+def _loss(res, w: float, start: float = 0.0):
+    keep = res.t >= start - 1e-12
+    z = (res.z1[keep] ** 2).sum(-1).mean()
+    t = (res.tau[keep] ** 2).sum(-1).mean()
     return z + w * t, z, t
 
 
@@ -114,7 +117,8 @@ def _evaluate(cfg: InnerTrainConfig, ctrl, t_final: float) -> dict:
                       torch.tensor(cfg.sim.q0, dtype=dt), torch.tensor(cfg.sim.qd0, dtype=dt), cfg.sim.dt, t_final,
                       progress=True, desc="eval")
     s = summarize(res)
-    L, z, t = _loss(res, cfg.train.torque_weight)
+    # the evaluation loss uses the late window [t_f/2, t_f], the mean_abs_z1_late window
+    L, z, t = _loss(res, cfg.train.torque_weight, 0.5 * t_final)
     return {"loss": float(L), "mean_sq_z1": float(z), "mean_sq_tau": float(t),
             "mean_abs_z1_late": s["mean_abs_z1_late"].tolist(), "mean_abs_z1": s["mean_abs_z1"].tolist(),
             "peak_torque": s["peak_torque"].tolist(), "bounds_held": bool(s["bounds_held"])}
@@ -130,6 +134,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     tr = cfg.train
     if tr.steps < 0 or tr.batch < 1 or not tr.lr > 0 or not tr.horizon > 0:
         raise ValueError("train.steps >= 0, train.batch >= 1, train.lr > 0 and train.horizon > 0 are required")
+    if not 0 <= tr.loss_start < tr.horizon:
+        raise ValueError(f"train.loss_start: must lie in [0, train.horizon), got {tr.loss_start}")
     out = Path(args.out)
     ckpt_path = out / "checkpoint.pt"
     if args.resume and not ckpt_path.is_file():
@@ -165,7 +171,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     for step in bar:
         opt.zero_grad()
         res = rollout(arm, ctrl, ref, force, q0, qd0, cfg.sim.dt, tr.horizon)
-        loss, zterm, tterm = _loss(res, tr.torque_weight)
+        loss, zterm, tterm = _loss(res, tr.torque_weight, tr.loss_start)
         if not torch.isfinite(loss):
             raise RuntimeError(f"train step {step}: loss is not finite (lower train.lr or train.horizon)")
         loss.backward()

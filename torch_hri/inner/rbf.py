@@ -161,10 +161,12 @@ class GaussianRBF(nn.Module):
         a = (0.5 * torch.exp(-self.log_variance)).unsqueeze(-1)  # 1/(2v): (G, 1)
         # −‖u − c‖²/(2v) = (2a u)ᵀc − a‖u‖² − a‖c‖²: one matmul and two passes over the
         # (..., G, l) output instead of an (..., G, l, d) difference tensor. Round-off can make
-        # the squared distance −1e-16, i.e. S = 1 + 1e-16, which is harmless.
+        # the squared distance −1e-16, i.e. S = 1 + 1e-16, which is harmless. The exponent is
+        # floored at −80 (S ≥ 1.8e-35): far nodes would otherwise produce subnormal numbers,
+        # whose slow CPU path made a batch of 4096 paper-layout networks ~10× slower.
         lin = (u * (2.0 * a)) @ self.centres.t()
         bias = a * (u * u).sum(-1, keepdim=True) + a * self.centres_sq
-        return torch.exp(lin - bias)
+        return torch.exp((lin - bias).clamp_min(-80.0))
 
 
 class RBFCompensator(nn.Module):
@@ -259,10 +261,10 @@ class RBFCompensator(nn.Module):
         """ŴᵀS: (..., n) from S: (..., G, l) and Ŵ: (*B, G, k, l) (default: the current state)."""
         W = self.W if W is None else W
         if W.dim() > 3:
-            # per-robot weights: a batched matmul of (k × l)(l × 1) blocks is slower than mul + sum
-            out = (S.unsqueeze(-2) * W).sum(-1)  # (..., G, k)
+            # per-robot weights: einsum beats both mul + sum and a batched matmul of (k × l)(l × 1)
+            out = torch.einsum("...gl,...gkl->...gk", S, W)
         else:
-            out = (W @ S.unsqueeze(-1)).squeeze(-1)
+            out = torch.einsum("...gl,gkl->...gk", S, W)
         return out.reshape(out.shape[:-2] + (self.n_dof,))
 
     def forward(self, signals: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
