@@ -260,11 +260,12 @@ class RBFCompensator(nn.Module):
     def output(self, S: torch.Tensor, W: Optional[torch.Tensor] = None) -> torch.Tensor:
         """ŴᵀS: (..., n) from S: (..., G, l) and Ŵ: (*B, G, k, l) (default: the current state)."""
         W = self.W if W is None else W
-        if W.dim() > 3:
-            # per-robot weights: einsum beats both mul + sum and a batched matmul of (k × l)(l × 1)
+        if W.dim() > 3 and W.numel() > 65536:
+            # many per-robot weights: einsum beats mul + sum and a batched (k × l)(l × 1) matmul;
+            # for a few robots its parsing overhead dominates, so use the plain matmul there
             out = torch.einsum("...gl,...gkl->...gk", S, W)
         else:
-            out = torch.einsum("...gl,gkl->...gk", S, W)
+            out = (W @ S.unsqueeze(-1)).squeeze(-1)
         return out.reshape(out.shape[:-2] + (self.n_dof,))
 
     def forward(self, signals: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
