@@ -3,8 +3,8 @@
 seed: 0
 phases:            # Fig. 16: collect | learn | apply, in seconds (multiples of `segment`)
   collect: 10.0
-  learn: 5.0
-  apply: 15.0
+  learn: 6.0
+  apply: 14.0
   segment: 2.0     # one episode: new human target s1(0) and environment position s2(0)
 outer:             # per Cartesian axis, batched over x, y, z
   h: 0.01          # outer sample time (Sec. 5: 10 ms); u is held over 10 inner steps

@@ -76,8 +76,8 @@ def _f3(a: float, b: float, c: float):
 @dataclasses.dataclass
 class PhaseConfig:
     collect: float = 10.0  # s, Fig. 16: 0–10 s data collection
-    learn: float = 5.0  # s, behaviour law without exploration while the solver runs
-    apply: float = 15.0  # s, the learned law
+    learn: float = 6.0  # s, behaviour law without exploration while the solver runs
+    apply: float = 14.0  # s, the learned law
     segment: float = 2.0  # s per episode (the exosystems decay like e^{−t}; longer adds nothing, NOTES §1.7)
 
 
@@ -514,6 +514,7 @@ class DoubleLoop:
 
     def __init__(self, cfg: HRIDemoConfig, panda: Panda | None = None, plant: MujocoPlant | None = None) -> None:
         self.cfg = cfg
+        validate_config(cfg, plant.dt if plant is not None else 1e-3)  # MujocoPlant's default model: 1 ms
         self.panda = panda if panda is not None else Panda(build_chain=False)
         if plant is None:
             pc = cfg.plant
@@ -763,7 +764,19 @@ def save_checkpoint(path, loop: DoubleLoop) -> None:
     from ..config import to_dict
 
     res = loop.learned.result
+    # probe: fixed inputs and what the live modules answer, so a reload can be checked output for output
+    g = torch.Generator().manual_seed(1234)
+    N = loop.admittance.N
+    u_hist = torch.randn(2, 3, N - 1, generator=g, dtype=torch.float64)
+    y_hist = 0.01 * torch.randn(2, 3, 3 * N, generator=g, dtype=torch.float64)
+    sig = {k: loop.panda.q_home.to(torch.float64) + 0.2 * torch.randn(2, 7, generator=g, dtype=torch.float64)
+           if k == "q" else 0.3 * torch.randn(2, 7, generator=g, dtype=torch.float64)
+           for k in loop.compensator.signal_names}
+    with torch.no_grad():
+        probe = {"u_hist": u_hist, "y_hist": y_hist, "u": loop.admittance.law(u_hist, y_hist),
+                 "signals": sig, "nn_out": loop.compensator(sig)[0]}
     atomic_torch_save({
+        "probe": probe,
         "format": CHECKPOINT_FORMAT,
         "config": to_dict(loop.cfg),
         "admittance": loop.admittance.state_dict(),

@@ -1,0 +1,145 @@
+"""The double loop end to end (a reduced eval.hri_demo run), its checkpoint, its bounds and bad input."""
+
+import json
+import os
+
+import pytest
+import torch
+
+from torch_hri.cli import run_cli
+from torch_hri.config import apply_overrides
+from torch_hri.hri.admittance import impedance_from_gain
+from torch_hri.hri.double_loop import (
+    CHECKPOINT_FORMAT,
+    DoubleLoop,
+    HRIDemoConfig,
+    form_sums_projected,
+    load_checkpoint,
+)
+from torch_hri.outer import greedy_gain
+
+from eval import hri_demo
+
+# 3 episodes of 1 s (distinct s1:s2 ratios per axis), 1 s of behaviour law, 1 s of the learned law
+REDUCED = ["phases.collect=3", "phases.segment=1", "phases.learn=1", "phases.apply=1", "output.progress=false",
+           "output.tb_every=50"]
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("hri_demo")
+    argv = ["--out", str(out)] + sum((["--set", s] for s in REDUCED), [])
+    assert run_cli(hri_demo.main, argv) == 0
+    return out, json.loads((out / "result.json").read_text())
+
+
+def test_reduced_demo_writes_everything(demo):
+    out, res = demo
+    for name in ("report.md", "result.json", "config.yaml", "checkpoint.pt", "fig16_interaction_force.png",
+                 "impedance_learned_vs_model.png", "joint_errors_bounds.png", "torques.png", "opfb_convergence.png"):
+        assert (out / name).is_file(), name
+    assert any(p.name.startswith("events.out.tfevents") for p in (out / "tb").iterdir())
+    report = (out / "report.md").read_text()
+    assert "![fig16_interaction_force.png](fig16_interaction_force.png)" in report
+    assert set(res["phases"]) == {"collect", "learn", "apply"}
+    assert res["summary"]["finite"] and res["summary"]["sim_time_s"] == pytest.approx(5.0)
+    for key in ("impedance", "K_learned", "K_model", "K_rel_err", "opfb", "config"):
+        assert key in res
+    assert all(res["opfb"]["converged"])
+    # 3 episodes × (100 − N) windows, rank (n+mN)(n+mN+1)/2 = 36 on the estimated subspace
+    assert res["opfb"]["windows_per_axis"] == 3 * (100 - 4)
+    assert res["opfb"]["rank"] == [36, 36, 36]
+
+
+def test_bounds_and_limits_held(demo):
+    _, res = demo
+    s = res["summary"]
+    assert s["bounds_held"] and s["min_margin_rad"] > 0
+    assert s["joint_limit_violations"] == 0 and s["min_joint_limit_margin_rad"] > 0
+    assert max(res["max_abs_torque"][:4]) <= 87.0 + 1e-9 and max(res["max_abs_torque"][4:]) <= 12.0 + 1e-9
+    # the inner loop tracks the virtual reference to well under a millimetre
+    for p in res["phases"].values():
+        assert p["tcp_tracking_error_rms_m"] < 5e-4
+
+
+def test_learned_impedance_is_near_the_model_optimum(demo):
+    """Even from 3 s of data the x and z damping/stiffness land near the DARE optimum (docs/hri_demo.md)."""
+    _, res = demo
+    for ax in ("x", "z"):
+        imp = res["impedance"][ax]
+        for key in ("damping", "stiffness"):
+            rel = abs(imp["learned"][key] - imp["model"][key]) / abs(imp["model"][key])
+            assert rel < 0.35, (ax, key, imp)
+    # the model optimum adds positive damping and stiffness (sign convention of eq. 5)
+    assert all(res["impedance"][ax]["model"]["stiffness"] > 0 for ax in ("x", "y", "z"))
+
+
+def test_checkpoint_round_trip(demo):
+    out, res = demo
+    cfg, adm, comp, ck = load_checkpoint(out / "checkpoint.pt")
+    assert ck["format"] == CHECKPOINT_FORMAT
+    pr = ck["probe"]
+    # the reloaded modules answer the probe exactly as the live ones did when saving
+    assert torch.equal(adm.law(pr["u_hist"], pr["y_hist"]), pr["u"])
+    assert torch.equal(comp(pr["signals"])[0], pr["nn_out"])
+    assert float(comp.weight_norm().max()) > 0  # the network did adapt during the run
+    # and the law is eq. 32 of the saved P̄ on every converged axis
+    L = greedy_gain(ck["Pbar"], torch.full((3, 1, 1), cfg.outer.R, dtype=torch.float64),
+                    torch.full((3,), ck["gamma"], dtype=torch.float64), 1)
+    assert torch.allclose(adm.L, L, rtol=1e-12, atol=0)
+    assert torch.allclose(ck["K_learned"][:, 0], torch.tensor(res["K_learned"], dtype=torch.float64))
+    assert impedance_from_gain(ck["K_model"]).stiffness.shape == (3,)
+
+
+def test_bad_input(tmp_path, capsys):
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        load_checkpoint(tmp_path / "missing.pt")
+    torch.save({"format": "something else"}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="not a torch_hri.hri_demo"):
+        load_checkpoint(tmp_path / "other.pt")
+    assert run_cli(hri_demo.main, ["--out", str(tmp_path / "a"), "--set", "outer.gamma_typo=0.9"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("error: unknown config key 'outer.gamma_typo'") and "outer.discount_rate" in err
+    assert run_cli(hri_demo.main, ["--out", str(tmp_path / "b"), "--set", "phases.learn=1.5"]) == 1
+    assert "phases.learn" in capsys.readouterr().err
+    assert run_cli(hri_demo.main, ["--out", str(tmp_path / "c"), "--set", "outer.method=lstd"]) == 1
+    assert "outer.method" in capsys.readouterr().err
+    assert not (tmp_path / "b").exists() and not (tmp_path / "c").exists()  # nothing written before the checks
+    with pytest.raises(ValueError, match="multiple of the inner-loop step"):
+        DoubleLoop(apply_overrides(HRIDemoConfig(), ["outer.h=0.0105"]))
+
+
+def test_projected_sums_recover_clean_rank_and_reject_short_data():
+    """On data of the exact model the projection keeps the identifiable rank (36); too few windows raise."""
+    from torch_hri.hri.double_loop import true_outer_model
+    from torch_hri.outer import simulate_episodes, exploration_signal
+
+    cfg = HRIDemoConfig()
+    m = true_outer_model(cfg)
+    g = torch.Generator().manual_seed(0)
+    xi0 = (torch.rand(3, 4, 4, generator=g, dtype=torch.float64) * 2 - 1) * 0.05
+    eps = simulate_episodes(m, None, 4, xi0, exploration_signal(120, 1, scale=1.0))
+    data = form_sums_projected(eps.u, eps.y, 4, 8)
+    assert data.data_rank.tolist() == [36, 36, 36]
+    with pytest.raises(ValueError, match="fewer than the 136 unknowns"):
+        form_sums_projected(eps.u[:, :1, :40], eps.y[:, :1, :40], 4, 8)
+    with pytest.raises(ValueError, match="subspace_rank"):
+        form_sums_projected(eps.u, eps.y, 4, 0)
+
+
+def test_render_reports_cleanly(demo, tmp_path):
+    """--render either writes a GIF or says in one line that there is no OpenGL; it never fails the run."""
+    out, _ = demo
+    res = type("R", (), {"logs": {"q": torch.zeros(8, 7, dtype=torch.float64)}})()
+    cfg = apply_overrides(HRIDemoConfig(), ["output.render_fps=100"])
+    old = os.environ.get("MUJOCO_GL")
+    os.environ["MUJOCO_GL"] = "osmesa"  # one backend keeps this test to a single child process
+    try:
+        line = hri_demo.render(tmp_path, res, cfg)
+    finally:
+        if old is None:
+            del os.environ["MUJOCO_GL"]
+        else:
+            os.environ["MUJOCO_GL"] = old
+    assert line.startswith("render: ") and "\n" not in line
+    assert ("wrote" in line) == (tmp_path / "render" / "hri_demo.gif").is_file()
