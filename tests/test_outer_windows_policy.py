@@ -141,6 +141,21 @@ def test_metrics_vanish_for_any_left_inverse_while_raw_difference_does_not(envs)
     assert float(raw.min()) > 1e-2  # the raw P̄ comparison is meaningless (NOTES §1.4)
 
 
+def test_policy_from_a_solver_result_matches_its_greedy_gain():
+    from torch_hri.outer.config import OPFBConfig
+    from torch_hri.outer.pipeline import run_opfb
+
+    run = run_opfb(OPFBConfig(method="pi", episodes=4, steps=300), batch=2)
+    pol = OPFBPolicy.from_result(run.result)
+    one = OPFBPolicy.from_result(run.result, index=1)
+    g = torch.Generator().manual_seed(0)
+    uh, yh = torch.randn(2, 3, generator=g), torch.randn(2, 12, generator=g)
+    w = torch.cat([uh, yh], -1)
+    expect = -(run.result.L @ w[..., None])[..., 0]
+    torch.testing.assert_close(pol(uh, yh), expect, rtol=1e-12, atol=0)
+    torch.testing.assert_close(one(uh[1:], yh[1:]), expect[1:], rtol=1e-12, atol=0)
+
+
 def test_policy_rejects_bad_shapes():
     with pytest.raises(ValueError, match="L: expected shape"):
         OPFBPolicy(torch.zeros(1, 14), 1, 3, N)

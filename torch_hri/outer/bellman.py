@@ -196,6 +196,8 @@ class OPFBResult:
     method: str
     gamma: torch.Tensor
     history: dict | None = None
+    p: int | None = None
+    N: int | None = None
 
 
 def _tsvd(A: torch.Tensor, rtol: float):
@@ -337,4 +339,4 @@ def solve_opfb(data: BellmanData, Q: torch.Tensor, R: torch.Tensor, gamma, *, me
     L, _ = policy(P)
     return OPFBResult(Pbar=P, L=L, iterations=it, converged=done & torch.isfinite(P).flatten(1).all(-1),
                       residual=residual, rank=rank, cond=cond, data_rank=data.data_rank, method=method,
-                      gamma=g, history=hist)
+                      gamma=g, history=hist, p=p, N=N)

@@ -36,8 +36,13 @@ class OPFBPolicy(nn.Module):
         self.register_buffer("L_y", L[..., m * (N - 1):].clone())
 
     @classmethod
-    def from_result(cls, result: OPFBResult, p: int, N: int, index: int | None = None) -> "OPFBPolicy":
-        """One law per problem of ``result`` (index=None), or problem ``index`` alone."""
+    def from_result(cls, result: OPFBResult, index: int | None = None, *, p: int | None = None,
+                    N: int | None = None) -> "OPFBPolicy":
+        """One law per problem of ``result`` (index=None), or problem ``index`` alone; p, N from the result."""
+        p = p if p is not None else result.p
+        N = N if N is not None else result.N
+        if p is None or N is None:
+            raise ValueError("from_result: the result carries no window sizes; pass p and N")
         L = result.L if index is None else result.L[index]
         return cls(L.detach(), result.L.shape[-2], p, N)
 
