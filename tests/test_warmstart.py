@@ -239,3 +239,25 @@ def test_checkpoint_round_trip_and_mismatches(tmp_path):
         load_compensator(p, "residual")
     with pytest.raises(FileNotFoundError):
         load_compensator(tmp_path / "nope.pt", "eq47")
+
+
+def test_nominal_computed_torque_matches_mujoco_inverse(panda):
+    """On the reference (z1 = ė = 0, f = 0) nominal_ct commands exactly MuJoCo's inverse dynamics of the
+    nominal model (mj_inverse: M q̈ + bias + damping), at the sinusoid's q̈_r."""
+    import mujoco
+
+    from torch_hri.learning import NominalComputedTorque
+
+    ctrl = NominalComputedTorque(panda, [600.0] * 7, [50.0] * 7)
+    task = SinusoidTask(SinusoidConfig(motion="train"))
+    q, qd, qdd = task.evaluate(torch.tensor([0.3, 1.7, 4.1], dtype=torch.float64))
+    tau, diag = ctrl(q, qd, q, qd, qdd, torch.zeros(3, 3, dtype=torch.float64))
+    m = panda.model
+    d = mujoco.MjData(m)
+    for b in range(3):
+        d.qpos[:], d.qvel[:], d.qacc[:] = q[b].numpy(), qd[b].numpy(), qdd[b].numpy()
+        mujoco.mj_inverse(m, d)
+        assert np.allclose(tau[b].numpy(), d.qfrc_inverse, atol=1e-8)
+    assert float(diag["nn_out"].abs().max()) == 0.0
+    with pytest.raises(ValueError, match="qdd_r"):
+        ctrl(q, qd, q, qd, qdd[:, :6], torch.zeros(3, 3, dtype=torch.float64))
