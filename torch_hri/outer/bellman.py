@@ -299,6 +299,7 @@ def solve_opfb(data: BellmanData, Q: torch.Tensor, R: torch.Tensor, gamma, *, me
         return r / torch.linalg.vector_norm(rhs[..., 0], dim=-1).clamp_min(1e-300)
 
     Pi_w = Pz @ Aw if method == "vi" else None  # VI: θ^{j+1} = pinv(Az) Aw vech(M^j), formed once
+    Ww = unvech(Aw, dw) if method == "pi" else None  # (B, r, dw, dw): the data rows as quadratic forms in w
     it = torch.zeros(Bn, dtype=torch.long, device=dev)
     done = torch.zeros(Bn, dtype=torch.bool, device=dev)
     rank, cond = rank_z.clone(), cond_z.clone()
@@ -310,7 +311,8 @@ def solve_opfb(data: BellmanData, Q: torch.Tensor, R: torch.Tensor, gamma, *, me
         if method == "vi":
             theta = (Pi_w @ vech(Qt + LRL + gv * T.transpose(-1, -2) @ P @ T)[..., None])[..., 0]
         else:
-            X = Az - gv * (Aw @ sym_kron(T).transpose(-1, -2))
+            # row r of Aw S(T)ᵀ is vech(T W_r Tᵀ), W_r = unvech(Aw_r): ⟨Aw_r, vech(TᵀP̄T)⟩ = tr(T W_r Tᵀ P̄)
+            X = Az - gv * vech(T[:, None] @ Ww @ T[:, None].transpose(-1, -2))
             Xp, rk, cd = _tsvd(X, rtol)
             theta = (Xp @ (Aw @ vech(Qt + LRL)[..., None]))[..., 0]
         P_new = unvech(theta, l)
