@@ -15,7 +15,6 @@ per robot at batch 4096. Ratios are against the eager ABLF without network, meas
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import platform
 import statistics

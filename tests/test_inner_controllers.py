@@ -101,7 +101,7 @@ def test_oracle_lyapunov_identity(arm, bar):
     k = torch.tensor([50.0, 20.0], dtype=D)
     ctrl = ModelBasedABLF(arm, bar, k, K2, pinv="exact")
     tau, d = ctrl(q, qd, q_r, qd_r, qdd_r, f)
-    z1, z2, alpha, alpha_dot = d["z1"], d["z2"], d["alpha"], d["alpha_dot"]
+    z1, z2, alpha_dot = d["z1"], d["z2"], d["alpha_dot"]
     qdd = arm.forward_dynamics(q, qd, tau, f)
     c = bar.grad(z1)
     ka, kb = bar.bounds()

@@ -1,7 +1,6 @@
 """Closed-loop checks: gradients through the rollout, integrator agreement, stress starts,
 randomized constraint trials (small), NN ablation (ours vs paper layout), CLI contract."""
 
-import dataclasses
 import json
 import math
 from pathlib import Path

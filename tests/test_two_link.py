@@ -10,7 +10,7 @@ import torch
 
 from torch_hri.robots.base import DynamicModel
 from torch_hri.robots.two_link import TwoLinkArm
-from torch_hri.sim.rollout import PaperForce, rk4_step
+from torch_hri.sim.rollout import rk4_step
 
 ASSET = Path(__file__).resolve().parents[1] / "assets" / "two_link.xml"
 D = torch.float64

@@ -24,7 +24,6 @@ over the weights are contiguous; ``Ŵ_i`` = ``W[..., g, kk, :]``), before the fi
 from __future__ import annotations
 
 import itertools
-import math
 from typing import Optional, Sequence
 
 import torch
@@ -155,17 +154,31 @@ class GaussianRBF(nn.Module):
             self.offset.copy_(off.to(self.offset.device))
             self.log_scale.copy_(torch.log(sc).to(self.log_scale.device))
 
+    def _coefficients(self):
+        """(1/scale: (G, d), 1/(2v): (G, 1), ‖c‖²/(2v): (G, l)), cached while the parameters are
+        unchanged and no gradient is wanted (saves ~7 small ops per control step at batch 1)."""
+        params = (self.log_scale, self.log_variance)
+        want_grad = torch.is_grad_enabled() and any(p.requires_grad for p in params)
+        key = tuple((p.data_ptr(), p._version, p.dtype, p.device) for p in params)
+        cache = self.__dict__.get("_coef_cache")
+        if not want_grad and cache is not None and cache[0] == key:
+            return cache[1]
+        a = (0.5 * torch.exp(-self.log_variance)).unsqueeze(-1)
+        coef = (torch.exp(-self.log_scale), a, a * self.centres_sq)
+        self.__dict__["_coef_cache"] = None if want_grad else (key, tuple(c.detach() for c in coef))
+        return coef
+
     def forward(self, Z: torch.Tensor) -> torch.Tensor:
         """S(Z): (..., G, l) for Z: (..., G, d)."""
-        u = (Z - self.offset) * torch.exp(-self.log_scale)
-        a = (0.5 * torch.exp(-self.log_variance)).unsqueeze(-1)  # 1/(2v): (G, 1)
+        inv_scale, a, ac2 = self._coefficients()
+        u = (Z - self.offset) * inv_scale
         # −‖u − c‖²/(2v) = (2a u)ᵀc − a‖u‖² − a‖c‖²: one matmul and two passes over the
         # (..., G, l) output instead of an (..., G, l, d) difference tensor. Round-off can make
         # the squared distance −1e-16, i.e. S = 1 + 1e-16, which is harmless. The exponent is
         # floored at −80 (S ≥ 1.8e-35): far nodes would otherwise produce subnormal numbers,
         # whose slow CPU path made a batch of 4096 paper-layout networks ~10× slower.
         lin = (u * (2.0 * a)) @ self.centres.t()
-        bias = a * (u * u).sum(-1, keepdim=True) + a * self.centres_sq
+        bias = a * (u * u).sum(-1, keepdim=True) + ac2
         return torch.exp((lin - bias).clamp_min(-80.0))
 
 
