@@ -711,7 +711,7 @@ class DoubleLoop:
         y = torch.stack([e[:, :Tmin] for e in eps_y], 1)  # (3, E, T, 3)
 
         def cb(j, stats):
-            if writer is None:
+            if writer is None or j % 5:  # every 5th iteration: VI runs hundreds
                 return
             for a, name in enumerate(AXES):
                 writer.add_scalar(f"opfb/dPbar_{name}", float(stats["dP"][a]), j)
