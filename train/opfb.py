@@ -34,7 +34,7 @@ def _split(Pbar: torch.Tensor, m: int, N: int) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m train.opfb", description=__doc__.splitlines()[0])
-    add_config_arguments(ap, default_config="configs/opfb_paper.yaml")
+    add_config_arguments(ap)  # no --config: the dataclass defaults, which are Sec. 4.2
     ap.add_argument("--out", required=True, help="output directory")
     ap.add_argument("--no-progress", action="store_true", help="disable the progress bar")
     args = ap.parse_args(argv)
