@@ -59,8 +59,13 @@ class PretrainedRBF(RBFCompensator):
     network returns its value at the edge of what it has seen. ``None`` turns clipping off.
     """
 
-    def __init__(self, *args, input_clip: Optional[float] = 1.0, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
+    def __init__(self, n_dof: int, layout: str = "single", inputs: str = "paper", centres="corners",
+                 grid_points: int = 3, variance=0.5, offset=0.0, scale=1.0, gamma=100.0, sigma=0.2,
+                 leakage: str = "e", adapt: bool = True, input_clip: Optional[float] = 1.0,
+                 dtype: torch.dtype = torch.float64) -> None:
+        super().__init__(n_dof, layout=layout, inputs=inputs, centres=centres, grid_points=grid_points,
+                         variance=variance, offset=offset, scale=scale, gamma=gamma, sigma=sigma, leakage=leakage,
+                         adapt=adapt, dtype=dtype)
         if input_clip is not None and not input_clip > 0:
             raise ValueError(f"input_clip: must be > 0 or None, got {input_clip}")
         self.input_clip = input_clip
