@@ -156,6 +156,16 @@ def test_gradcheck_through_the_riccati_solve():
     assert torch.autograd.gradcheck(f, (A, B, Qx, R, gam), eps=1e-6, atol=1e-6, rtol=1e-5)
 
 
+def test_dare_runs_in_float32():
+    d64 = InteractionModel.from_values().discretise(1e-3)
+    d32 = InteractionModel.from_values(dtype=torch.float32).discretise(1e-3)
+    for g in (0.3, 1.0):
+        r64 = solve_discounted_dare(d64.A, d64.B, d64.state_cost(), d64.R, g)
+        r32 = solve_discounted_dare(d32.A, d32.B, d32.state_cost(), d32.R, g)
+        assert r32.K.dtype == torch.float32 and bool(r32.converged.all())
+        assert float((r32.K.double() - r64.K).norm() / r64.K.norm()) < 1e-3
+
+
 def test_stein_solver_against_scipy():
     rng = np.random.default_rng(0)
     A = 0.3 * rng.standard_normal((3, 5, 5))

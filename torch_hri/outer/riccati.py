@@ -133,7 +133,7 @@ def solve_discounted_dare(A: torch.Tensor, B: torch.Tensor, Qx: torch.Tensor, R:
     K = gain_from_P(A, B, Rs, P, g)
     F = riccati_residual(A, B, Qx, Rs, P, g)
     res = (torch.linalg.matrix_norm(F) / torch.linalg.matrix_norm(P).clamp_min(1e-300)).detach()
-    ok = torch.isfinite(res) & (res < 1e-8)
+    ok = torch.isfinite(res) & (res < 1e4 * torch.finfo(A.dtype).eps)  # float64: 2e-12, float32: 1e-3
     return DareResult(P=P, K=K, residual=res, iterations=iters, converged=ok)
 
 
