@@ -144,6 +144,22 @@ class InnerController(nn.Module):
         """Reset internal state (Ŵ ← 0); no-op without a network."""
 
 
+def _positive(module: nn.Module, name: str) -> torch.Tensor:
+    """exp(module.<name>), cached while the log-parameter is unchanged and no gradient is wanted
+    (two fewer small ops per control step; the cache key tracks storage, version, dtype, device)."""
+    p = getattr(module, name)
+    if torch.is_grad_enabled() and p.requires_grad:
+        return torch.exp(p)
+    key = (p.data_ptr(), p._version, p.dtype, p.device)
+    cache = module.__dict__.setdefault("_exp_cache", {})
+    hit = cache.get(name)
+    if hit is not None and hit[0] == key:
+        return hit[1]
+    val = torch.exp(p.detach())
+    cache[name] = (key, val)
+    return val
+
+
 class _GainsMixin:
     def _init_gains(self, k_i, K2, dtype):
         n = self.n_dof
@@ -156,7 +172,7 @@ class _GainsMixin:
 
     @property
     def K2(self) -> torch.Tensor:
-        return torch.exp(self.log_K2)
+        return _positive(self, "log_K2")
 
 
 def _ablf_core(barrier: AsymmetricBarrier, k: torch.Tensor, q, qd, q_r, qd_r, qdd_r):
@@ -242,9 +258,9 @@ class ABLFController(_GainsMixin, InnerController):
         """τ of eq. 46 and diagnostics; shapes in the module docstring."""
         if self.validate:
             self.check_inputs(q, qd, q_r, qd_r, qdd_r, f)
-        k = torch.exp(self.log_k_i)
+        k = _positive(self, "log_k_i")
         z1, z2, alpha, alpha_dot, c, s, den, kp, gap = _ablf_core(self.barrier, k, q, qd, q_r, qd_r, qdd_r)
-        tau = _pinv_terms(self.pinv, self.eps, z2, c, s) - torch.exp(self.log_K2) * z2
+        tau = _pinv_terms(self.pinv, self.eps, z2, c, s) - _positive(self, "log_K2") * z2
         tau = tau - jacobian_transpose_times(self.robot, q, f)
         diag: Diag = {"z1": z1, "z2": z2, "alpha": alpha, "alpha_dot": alpha_dot}
         if self.compensator is not None:
@@ -290,12 +306,12 @@ class AdaptiveNNController(_GainsMixin, InnerController):
     def forward(self, q, qd, q_r, qd_r, qdd_r, f) -> tuple[torch.Tensor, Diag]:
         if self.validate:
             self.check_inputs(q, qd, q_r, qd_r, qdd_r, f)
-        k = torch.exp(self.log_k_i)
+        k = _positive(self, "log_k_i")
         z1 = q - q_r
         alpha = qd_r - k * z1
         alpha_dot = qdd_r - k * (qd - qd_r)
         z2 = qd - alpha
-        tau = -z1 - torch.exp(self.log_K2) * z2 - jacobian_transpose_times(self.robot, q, f)
+        tau = -z1 - _positive(self, "log_K2") * z2 - jacobian_transpose_times(self.robot, q, f)
         diag: Diag = {"z1": z1, "z2": z2, "alpha": alpha, "alpha_dot": alpha_dot}
         if self.compensator is not None:
             sig = {"q": q, "qd": qd, "alpha": alpha, "alpha_dot": alpha_dot, "q_r": q_r, "qd_r": qd_r, "qdd_r": qdd_r}
@@ -366,12 +382,12 @@ class ModelBasedABLF(_GainsMixin, InnerController):
     def forward(self, q, qd, q_r, qd_r, qdd_r, f) -> tuple[torch.Tensor, Diag]:
         if self.validate:
             self.check_inputs(q, qd, q_r, qd_r, qdd_r, f)
-        k = torch.exp(self.log_k_i)
+        k = _positive(self, "log_k_i")
         z1, z2, alpha, alpha_dot, c, s, den, kp, gap = _ablf_core(self.barrier, k, q, qd, q_r, qd_r, qdd_r)
         M = self.robot.mass_matrix(q)
         C = self.robot.coriolis(q, qd)
         model = (C @ alpha.unsqueeze(-1) + M @ alpha_dot.unsqueeze(-1)).squeeze(-1) + self.robot.gravity(q)
-        tau = model - torch.exp(self.log_K2) * z2 - jacobian_transpose_times(self.robot, q, f)
+        tau = model - _positive(self, "log_K2") * z2 - jacobian_transpose_times(self.robot, q, f)
         tau = tau + _pinv_terms(self.pinv, self.eps, z2, c, s if self.include_s else None)
         diag: Diag = {"z1": z1, "z2": z2, "alpha": alpha, "alpha_dot": alpha_dot, "nn_out": torch.zeros_like(tau),
                       "model_terms": model}

@@ -113,6 +113,7 @@ class GaussianRBF(nn.Module):
         self.in_dim, self.groups = in_dim, groups
         self.register_buffer("centres", c.clone())
         self.register_buffer("centres_sq", (c * c).sum(-1))
+        self.register_buffer("centres_t", c.t().contiguous(), persistent=False)  # (d, l) for the matmul
         var = torch.as_tensor(variance, dtype=dtype)
         if not bool((var > 0).all()):
             raise ValueError(f"variance: must be > 0, got {var.tolist()}")
@@ -177,7 +178,7 @@ class GaussianRBF(nn.Module):
         # the squared distance −1e-16, i.e. S = 1 + 1e-16, which is harmless. The exponent is
         # floored at −80 (S ≥ 1.8e-35): far nodes would otherwise produce subnormal numbers,
         # whose slow CPU path made a batch of 4096 paper-layout networks ~10× slower.
-        lin = (u * (2.0 * a)) @ self.centres.t()
+        lin = (u * (2.0 * a)) @ self.centres_t
         bias = a * (u * u).sum(-1, keepdim=True) + ac2
         return torch.exp((lin - bias).clamp_min(-80.0))
 
@@ -273,12 +274,14 @@ class RBFCompensator(nn.Module):
     def output(self, S: torch.Tensor, W: Optional[torch.Tensor] = None) -> torch.Tensor:
         """ŴᵀS: (..., n) from S: (..., G, l) and Ŵ: (*B, G, k, l) (default: the current state)."""
         W = self.W if W is None else W
-        if W.dim() > 3 and W.numel() > 65536:
-            # many per-robot weights: einsum beats mul + sum and a batched (k × l)(l × 1) matmul;
-            # for a few robots its parsing overhead dominates, so use the plain matmul there
+        if S.numel() * self.k <= 65536:
+            # few robots: mul + sum has the least dispatch overhead
+            out = (S.unsqueeze(-2) * W).sum(-1)
+        elif W.dim() > 3:
+            # many per-robot weights: einsum beats mul + sum and a batched (k × l)(l × 1) matmul
             out = torch.einsum("...gl,...gkl->...gk", S, W)
         else:
-            out = (W @ S.unsqueeze(-1)).squeeze(-1)
+            out = torch.einsum("...gl,gkl->...gk", S, W)
         return out.reshape(out.shape[:-2] + (self.n_dof,))
 
     def forward(self, signals: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -308,15 +311,26 @@ class RBFCompensator(nn.Module):
         # Ŵ + dt Γ (S z2 − σ|z2| Ŵ) = Ŵ ⊙ (1 − dt Γ σ |z2|) + S ⊗ (dt Γ z2): two passes over the
         # (B, G, k, l) weights instead of six (the cost that dominates large batches).
         z2g = z2.reshape(z2.shape[:-1] + (self.G, self.k, 1))
-        gd = dt * self.gamma
+        gd, gds = self._step_coefficients(dt)
         b = gd * z2g
         if self.leakage == "e":
-            W = self.W * (1.0 - gd * self.sigma * z2g.abs())
+            W = self.W * (1.0 - gds * z2g.abs())
         elif self.leakage == "sigma":
-            W = self.W * (1.0 - gd * self.sigma)
+            W = self.W * (1.0 - gds)
         else:
             W = self.W
         self.W = torch.addcmul(W, S.unsqueeze(-2), b)
+
+    def _step_coefficients(self, dt: float):
+        """(dt Γ, dt Γ σ): (G, k, 1), cached per dt (Γ, σ are fixed buffers)."""
+        key = (float(dt), self.gamma.data_ptr(), self.gamma._version, self.sigma.data_ptr(), self.sigma._version)
+        cache = self.__dict__.get("_step_cache")
+        if cache is not None and cache[0] == key:
+            return cache[1]
+        gd = dt * self.gamma
+        val = (gd, gd * self.sigma)
+        self.__dict__["_step_cache"] = (key, val)
+        return val
 
     def reset(self, batch_shape: Sequence[int] = ()) -> None:
         """Ŵ ← 0 with shape (*batch_shape, G, k, l) (Ŵ(0) = 0 as in the paper)."""
