@@ -269,8 +269,17 @@ def render(out: Path, res: DoubleLoopResult, cfg: HRIDemoConfig) -> str:
         p = ctx.Process(target=_render_worker, args=(str(q_path), str(rdir), cfg.output.render_width,
                                                      cfg.output.render_height, b))
         p.start()
-        status = a.recv() if a.poll(300) else ("fail", "timeout")
+        status, deadline = ("fail", "timeout after 300 s"), time.monotonic() + 300
+        while time.monotonic() < deadline:
+            if a.poll(0.5):
+                status = a.recv()
+                break
+            if not p.is_alive():  # a GL library that crashes the process sends nothing
+                status = ("fail", f"renderer process exited with code {p.exitcode}")
+                break
         p.join(10)
+        if p.is_alive():
+            p.terminate()
         if old is None:
             del os.environ["MUJOCO_GL"]
         else:

@@ -697,6 +697,15 @@ class DoubleLoop:
                 st = plant.step(tau, F_true)
                 self.controller.adapt(diag, dt)
                 s = s * torch.tensor([f1, f2], dtype=torch.float64)
+        if self.learned is None:  # no learn/apply phase configured: learn on what was collected
+            if cur_u:
+                episodes_u.append(torch.stack(cur_u, 1))
+                episodes_y.append(torch.stack(cur_y, 1))
+            t0 = time.perf_counter()
+            self.learned = self._learn(episodes_u, episodes_y, writer)
+            t_solve = time.perf_counter() - t0
+            if on_learned is not None:
+                on_learned(self.learned)
         wall = time.perf_counter() - t_start
         L = {k: torch.stack(v) for k, v in logs.items()}
         L.update({f"{k}_outer": (torch.stack(v) if k != "phase" else torch.tensor(v)) for k, v in outer.items()})
