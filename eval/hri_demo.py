@@ -161,8 +161,8 @@ def make_plots(out: Path, res: DoubleLoopResult) -> list[str]:
         fig, axs = plt.subplots(1, 4, figsize=(12, 3.2))
         for ax, key, unit in zip(axs, ("damping", "stiffness", "ff_s1", "ff_s2"), ("N·s/m", "N/m", "N", "N")):
             xs = torch.arange(3)
-            ax.bar(xs - 0.2, getattr(imp_l, key), 0.4, label="learned (OPFB)")
-            ax.bar(xs + 0.2, getattr(imp_m, key), 0.4, label="model-based (DARE)")
+            ax.bar((xs - 0.2).tolist(), getattr(imp_l, key).tolist(), 0.4, label="learned (OPFB)")
+            ax.bar((xs + 0.2).tolist(), getattr(imp_m, key).tolist(), 0.4, label="model-based (DARE)")
             ax.set_xticks(xs.tolist(), list(AXES))
             ax.set_title(f"{key} [{unit}]")
         axs[0].legend(fontsize=7)
