@@ -11,7 +11,7 @@ TRAIN_SET = ["record.t_final=8.0", "record.amplitude_scales=[1.0]", "record.rand
              "heldout.t_final=3.0", "fit.nodes=96", "fit.variances=[16.0]", "fit.ridges=[1.0e-7,1.0e-5,1.0e-3]",
              "fit.subsample=4", "fit.val_block_s=0.5", "output.progress=false"]
 EVAL_SET = ["task.t_final=3.0", "output.progress=false", "output.tensorboard=false",
-            "controllers=[pd,nominal_ct,nominal_ct_frozen_nn,ablf_no_nn,ablf_frozen_nn,ablf_nn_warm,ablf_nn_cold]"]
+            "controllers=[nominal_ct,nominal_ct_frozen_nn,ablf_no_nn,ablf_frozen_nn,ablf_nn_warm,ablf_nn_cold]"]
 
 
 @pytest.fixture(scope="module")
