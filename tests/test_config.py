@@ -48,3 +48,10 @@ def test_bad_values_and_missing_file(tmp_path):
         apply_overrides(Cfg(), ["env.gains=3"])
     with pytest.raises(ConfigError, match="does not exist"):
         load_config(Cfg, tmp_path / "nope.yaml")
+
+
+def test_exponent_without_dot_is_a_float():
+    # YAML 1.1 parses "1e-3" as a string; the loader must still take it as a number.
+    assert apply_overrides(Cfg(), ["gamma=1e-3"]).gamma == pytest.approx(1e-3)
+    with pytest.raises(ConfigError, match="'gamma': expected a number"):
+        apply_overrides(Cfg(), ["gamma=fast"])
