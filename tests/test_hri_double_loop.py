@@ -104,7 +104,9 @@ def test_bad_input(tmp_path, capsys):
     assert "phases.learn" in capsys.readouterr().err
     assert run_cli(hri_demo.main, ["--out", str(tmp_path / "c"), "--set", "outer.method=lstd"]) == 1
     assert "outer.method" in capsys.readouterr().err
-    assert not (tmp_path / "b").exists() and not (tmp_path / "c").exists()  # nothing written before the checks
+    assert run_cli(hri_demo.main, ["--out", str(tmp_path / "d"), "--set", "inner.feedforward=full"]) == 1
+    assert "inner.feedforward" in capsys.readouterr().err
+    assert not any((tmp_path / n).exists() for n in "bcd")  # nothing written before the checks
     with pytest.raises(ValueError, match="multiple of the inner-loop step"):
         DoubleLoop(apply_overrides(HRIDemoConfig(), ["outer.h=0.0105"]))
 

@@ -158,6 +158,9 @@ class InnerLoopConfig:
     # per-signal input scales of [q_i − q_home,i, q̇_i, α_i, α̇_i] so that the operating region maps
     # into the centres' box [−1, 1]^4 (NOTES §2.6: unnormalised, the network is inert)
     nn_scale: list[float] = dataclasses.field(default_factory=lambda: [0.3, 0.5, 0.5, 3.0])
+    # "none": eq. 46 as printed; "nominal": add M̂(q) q̈_r from the nominal model (not the paper's law;
+    # an option for the ablation in docs/hri_demo.md)
+    feedforward: str = "none"
 
 
 @dataclasses.dataclass
@@ -264,6 +267,8 @@ def validate_config(cfg: HRIDemoConfig, dt: float = 1e-3) -> None:
         v = getattr(cfg.inner, key)
         if len(v) != 7 or min(v) <= 0:
             _bad(f"inner.{key}", f"expected 7 values > 0, got {v}")
+    if cfg.inner.feedforward not in ("none", "nominal"):
+        _bad("inner.feedforward", f"must be 'none' or 'nominal', got {cfg.inner.feedforward!r}")
     if len(cfg.inner.nn_scale) != 4 or min(cfg.inner.nn_scale) <= 0:
         _bad("inner.nn_scale", f"expected 4 values > 0 (q, q̇, α, α̇), got {cfg.inner.nn_scale}")
     if cfg.output.log_every < 1 or cfg.output.tb_every < 1:
@@ -407,7 +412,29 @@ def build_inner(cfg: HRIDemoConfig, panda: Panda, validate: bool = False):
                           scale=s.expand(7, 4).clone(), gamma=ic.nn_gamma, sigma=ic.nn_sigma, leakage=ic.nn_leakage)
     ablf = ABLFController(panda, barrier, k_i=ic.k_i, K2=ic.K2, compensator=comp, pinv=ic.pinv, eps=ic.eps,
                           validate=validate)
-    return GravityCompensated(ablf, panda), ablf, comp, barrier
+    ctrl = GravityCompensated(ablf, panda)
+    if ic.feedforward == "nominal":
+        ctrl = NominalFeedforward(ctrl, panda)
+    return ctrl, ablf, comp, barrier
+
+
+class NominalFeedforward(torch.nn.Module):
+    """τ = inner(…) + M̂(q) q̈_r with the nominal mass matrix (an option, not eq. 46): the reference
+    acceleration steps of the held outer-loop input are then followed without a velocity transient."""
+
+    def __init__(self, inner: torch.nn.Module, model: Panda) -> None:
+        super().__init__()
+        self.inner, self.model = inner, model
+
+    def forward(self, q, qd, q_r, qd_r, qdd_r, f):
+        tau, diag = self.inner(q, qd, q_r, qd_r, qdd_r, f)
+        return tau + (self.model.mass_matrix(q) @ qdd_r[..., None])[..., 0], diag
+
+    def adapt(self, diag, dt: float) -> None:
+        self.inner.adapt(diag, dt)
+
+    def reset(self, batch_shape=()) -> None:
+        self.inner.reset(batch_shape)
 
 
 # ------------------------------------------------------------------------------------------ learning
