@@ -145,3 +145,10 @@ def test_render_reports_cleanly(demo, tmp_path):
             os.environ["MUJOCO_GL"] = old
     assert line.startswith("render: ") and "\n" not in line
     assert ("wrote" in line) == (tmp_path / "render" / "hri_demo.gif").is_file()
+
+
+def test_yaml_config_equals_the_dataclass_defaults():
+    """configs/hri_demo.yaml documents the defaults; the CLI reads it, so they must not drift apart."""
+    from torch_hri.config import load_config
+
+    assert load_config(HRIDemoConfig, hri_demo.DEFAULT_CONFIG) == HRIDemoConfig()
