@@ -23,8 +23,9 @@ ablf:             # the Panda issue's ABLF gains and eq. 39 joint-limit bounds (
   pinv: damped
   eps: 1.0e-3
 adaptive:         # eq. 48 online law for ablf_nn_warm / ablf_nn_cold. Sec. 5 has Γ = 200 I, σ = 0.02; with the
-  # fitted network ‖S‖² ≈ 700, so Γ = 200 I gives Γ‖S‖² ≈ 1.4e5 /s; γ = 3 left the bounds in 1 s trials.
-  gamma: 0.1      # ours: Γ‖S‖² ≈ 70 /s
+  # fitted network ‖S‖² ≈ 700, so Γ = 200 I gives Γ‖S‖² ≈ 1.4e5 /s; γ = 3 left the bounds in 1 s trials,
+  # γ = 0.1 destabilised the cold start after ~1.2 s of the 30 s run (see docs/generalization.md).
+  gamma: 0.03     # ours: Γ‖S‖² ≈ 20 /s, warm and cold both stable
   sigma: 0.02
 first_window_s: 1.0
 input_clip: 1.0   # network inputs clipped to the fitted box (see torch_hri.learning.PretrainedRBF); 0 = off

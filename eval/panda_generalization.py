@@ -89,8 +89,9 @@ class AdaptiveConfig:
 
     # Γ = γ I. The paper's γ = 200 was set for 16 corner nodes with ‖S‖ ≈ 0; for the fitted network
     # ‖S‖² ≈ 700 along the motion, so Γ = 200 I gives Γ‖S‖² ≈ 1.4e5 s⁻¹. In 1 s trials γ = 3
-    # (Γ‖S‖² ≈ 2e3) already drove both runs out of the bounds; γ = 0.1 (Γ‖S‖² ≈ 70 s⁻¹) is ours.
-    gamma: float = 0.1
+    # (Γ‖S‖² ≈ 2e3) drove both runs out of the bounds; over 30 s γ = 0.1 still destabilised the cold
+    # start after ~1.2 s. γ = 0.03 (Γ‖S‖² ≈ 20 s⁻¹) keeps both warm and cold stable: ours.
+    gamma: float = 0.03
     sigma: float = 0.02
 
 
@@ -304,12 +305,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     for name, c in ctrls.items():
         cache = cache_dir / f"{name}.pt"
         hit = torch.load(cache, weights_only=False) if cache.is_file() else None
-        if hit is not None and hit.get("key") == base_key:
+        # the online-law settings only matter to the adapting controllers
+        key = base_key if name in ADAPTIVE else {k: v for k, v in base_key.items() if k != "adaptive"}
+        if hit is not None and hit.get("key") == key:
             log, mm = hit["log"], hit["metrics"]  # resume: this controller already ran with these settings
             print(f"{name:22s} (reused {cache})", flush=True)
         else:
             log, mm = run_one(name, c, plant, ref, barrier, cfg, writer)
-            atomic_torch_save({"key": base_key, "log": log, "metrics": mm}, cache)
+            atomic_torch_save({"key": key, "log": log, "metrics": mm}, cache)
         metrics[name] = mm
         if log is not None:
             logs[name] = log
