@@ -51,7 +51,7 @@ inner:             # ABLF + per-joint RBFNN (eq. 46), eq. 39 bounds inside the j
   nn_sigma: 0.02
   nn_leakage: e
   nn_scale: [0.3, 0.5, 0.5, 3.0]
-  feedforward: none   # `nominal` adds M(q) qdd_r from the nominal model (not eq. 46; see docs/hri_demo.md)
+  feedforward: nominal   # adds M̂(q) q̈_r from the nominal model (as libfranka exposes it; not eq. 46; `none` = pure eq. 46; see docs/hri_demo.md)
 ik:
   kp: 900.0
   kd: 60.0

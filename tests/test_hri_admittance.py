@@ -15,7 +15,7 @@ import torch
 from torch_hri.config import apply_overrides
 from torch_hri.hri import EnvironmentConfig, EnvironmentContact, HumanConfig, SimulatedHuman
 from torch_hri.hri.admittance import AdmittanceModel, OPFBAdmittance, impedance_from_gain
-from torch_hri.hri.double_loop import HRIDemoConfig, jacobian_dot_times_qd, true_outer_model
+from torch_hri.hri.double_loop import HRIDemoConfig, true_outer_model
 from torch_hri.outer import InteractionModel, theta_matrix
 from torch_hri.robots.panda import Panda
 
@@ -150,12 +150,3 @@ def test_true_outer_model_matches_the_force_models():
         assert np.allclose(sol.y[:, -1], pred, rtol=1e-8, atol=1e-12)
 
 
-def test_jacobian_dot_times_qd_matches_autograd():
-    pa = Panda(build_chain=False)
-    g = torch.Generator().manual_seed(1)
-    q = pa.q_home + 0.4 * torch.randn(20, 7, generator=g, dtype=D)
-    qd = torch.randn(20, 7, generator=g, dtype=D)
-    ref = (pa.jacobian_dot(q, qd) @ qd[..., None])[..., 0]  # forward-mode AD of J
-    p, _ = pa.fk(q)
-    mine = jacobian_dot_times_qd(pa.joint_frames(q), p, qd)
-    assert torch.allclose(mine, ref, rtol=0, atol=1e-12 * float(ref.abs().max()))

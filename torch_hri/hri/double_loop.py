@@ -57,7 +57,7 @@ from .human import HumanConfig, SimulatedHuman
 __all__ = [
     "PhaseConfig", "OuterLoopConfig", "AdmittanceConfig", "ContactConfig", "HumanModelConfig", "InnerLoopConfig",
     "IKConfig", "PlantConfig", "OutputConfig", "HRIDemoConfig", "validate_config", "true_outer_model",
-    "resolved_gamma", "CartesianReference", "jacobian_dot_times_qd", "build_inner", "build_admittance", "DoubleLoop", "DoubleLoopResult",
+    "resolved_gamma", "CartesianReference", "build_inner", "build_admittance", "DoubleLoop", "DoubleLoopResult",
     "learn_interaction_law", "form_sums_projected", "save_checkpoint", "load_checkpoint", "CHECKPOINT_FORMAT", "METHODS",
 ]
 
@@ -158,9 +158,10 @@ class InnerLoopConfig:
     # per-signal input scales of [q_i − q_home,i, q̇_i, α_i, α̇_i] so that the operating region maps
     # into the centres' box [−1, 1]^4 (NOTES §2.6: unnormalised, the network is inert)
     nn_scale: list[float] = dataclasses.field(default_factory=lambda: [0.3, 0.5, 0.5, 3.0])
-    # "none": eq. 46 as printed; "nominal": add M̂(q) q̈_r from the nominal model (not the paper's law;
-    # an option for the ablation in docs/hri_demo.md)
-    feedforward: str = "none"
+    # "nominal" (default): add M̂(q) q̈_r from the nominal model, as libfranka exposes M̂(q) on the real
+    # robot; it removes the joint-1 velocity transient that otherwise corrupts the y-axis force data
+    # (docs/hri_demo.md). "none": eq. 46 as printed.
+    feedforward: str = "nominal"
 
 
 @dataclasses.dataclass
@@ -316,30 +317,6 @@ def true_outer_model(cfg: HRIDemoConfig, dtype=torch.float64) -> DiscreteModel:
 # ------------------------------------------------------------------------------------------ components
 
 
-def jacobian_dot_times_qd(frames: torch.Tensor, p_e: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
-    """J̇(q, q̇) q̇ of the geometric TCP Jacobian (..., 6) in closed form, for revolute joints.
-
-    frames: (..., 7, 4, 4) joint-body poses (``Panda.joint_frames``), p_e: (..., 3) TCP position,
-    qd: (..., 7). With w_j = z_j q̇_j, ω_i = Σ_{j<i} w_j (the axis z_i turns with its parent),
-    ż_i = ω_i × z_i, the joint-anchor velocity v_i = Σ_{j<i} w_j × (p_i − p_j) and the TCP velocity
-    v_e = Σ_j w_j × (p_e − p_j)::
-
-        J̇_v,i = ż_i × (p_e − p_i) + z_i × (v_e − v_i),   J̇_ω,i = ż_i,   J̇q̇ = Σ_i q̇_i J̇_i
-
-    (one FK pass; forward-mode AD of J costs ~40× more per call here). Tested against ``Panda.jacobian_dot``.
-    """
-    z = frames[..., :3, 2]
-    pj = frames[..., :3, 3]
-    w = z * qd[..., None]
-    om = torch.cumsum(w, -2) - w
-    wp = torch.linalg.cross(w, pj, dim=-1)
-    v = torch.linalg.cross(om, pj, dim=-1) - (torch.cumsum(wp, -2) - wp)
-    v_e = torch.linalg.cross(w.sum(-2), p_e, dim=-1) - wp.sum(-2)
-    zd = torch.linalg.cross(om, z, dim=-1)
-    Jv = torch.linalg.cross(zd, p_e[..., None, :] - pj, dim=-1) + torch.linalg.cross(z, v_e[..., None, :] - v, dim=-1)
-    return torch.cat([(Jv * qd[..., None]).sum(-2), (zd * qd[..., None]).sum(-2)], -1)
-
-
 class CartesianReference:
     """Inverse kinematics for the virtual reference: x_r(t) -> q_r, q̇_r, q̈_r, mutually consistent.
 
@@ -367,10 +344,9 @@ class CartesianReference:
         """(q_r, q̇_r, q̈_r) at the current sample for TCP targets x, ẋ, ẍ (B, 3); then advance the state."""
         c = self.cfg
         q, qd = self.q, self.qd
-        frames = self.panda.joint_frames(q)
-        p, R, J = self.panda.fk_jacobian(q)  # reuses the frames just computed for the same q
+        p, R, J = self.panda.fk_jacobian(q)
         e = torch.cat([x - p, 0.5 * torch.linalg.cross(R, self.rotation.expand_as(R), dim=-2).sum(-1)], -1)
-        Jd_qd = jacobian_dot_times_qd(frames, p, qd)
+        Jd_qd = (self.panda.jacobian_dot(q, qd) @ qd[..., None])[..., 0]
         Jqd = (J @ qd[..., None])[..., 0]
         zero = torch.zeros_like(x)
         a = torch.cat([xdd, zero], -1) + c.kd * (torch.cat([xd, zero], -1) - Jqd) + c.kp * e - Jd_qd
