@@ -221,7 +221,31 @@ def _pinv_terms(mode: str, eps: float, z2: torch.Tensor, c: torch.Tensor, s: Opt
     return -P * (cz if s is None else s + cz)
 
 
-class ABLFController(_GainsMixin, InnerController):
+class _NNMixin:
+    """The network term −ŴᵀS(Z) (eqs 46–47) and its adaptive law (eq. 48), shared by the controllers
+    that carry an optional ``self.compensator``."""
+
+    def _subtract_nn(self, tau, diag: Diag, q, qd, alpha, alpha_dot, q_r, qd_r, qdd_r) -> torch.Tensor:
+        """tau − ŴᵀS(Z); records ``S`` and ``nn_out`` in ``diag`` (zeros without a network)."""
+        if self.compensator is None:
+            diag["nn_out"] = torch.zeros_like(tau)
+            return tau
+        sig = {"q": q, "qd": qd, "alpha": alpha, "alpha_dot": alpha_dot, "q_r": q_r, "qd_r": qd_r, "qdd_r": qdd_r}
+        nn_out, S = self.compensator(sig)
+        diag["S"] = S
+        diag["nn_out"] = nn_out
+        return tau - nn_out
+
+    def adapt(self, diag: Diag, dt: float) -> None:
+        if self.compensator is not None:
+            self.compensator.step(diag["S"], diag["z2"], dt)
+
+    def reset(self, batch_shape: Sequence[int] = ()) -> None:
+        if self.compensator is not None:
+            self.compensator.reset(batch_shape)
+
+
+class ABLFController(_NNMixin, _GainsMixin, InnerController):
     """ABLF + RBFNN law, eq. 46 (NOTES §2.3)::
 
         τ = −(z2ᵀ)⁺ s − (z2ᵀ)⁺ (cᵀ z2) − K2 z2 − ŴᵀS(Z) − Jᵀ f
@@ -263,29 +287,14 @@ class ABLFController(_GainsMixin, InnerController):
         tau = _pinv_terms(self.pinv, self.eps, z2, c, s) - _positive(self, "log_K2") * z2
         tau = tau - jacobian_transpose_times(self.robot, q, f)
         diag: Diag = {"z1": z1, "z2": z2, "alpha": alpha, "alpha_dot": alpha_dot}
-        if self.compensator is not None:
-            sig = {"q": q, "qd": qd, "alpha": alpha, "alpha_dot": alpha_dot, "q_r": q_r, "qd_r": qd_r, "qdd_r": qdd_r}
-            nn_out, S = self.compensator(sig)
-            tau = tau - nn_out
-            diag["S"] = S
-        else:
-            nn_out = torch.zeros_like(tau)
-        diag["nn_out"] = nn_out
+        tau = self._subtract_nn(tau, diag, q, qd, alpha, alpha_dot, q_r, qd_r, qdd_r)
         diag["V1"] = (torch.log(kp / den)).sum(-1) / (2 * self.barrier.p)
         diag["margin"] = gap.amin(-1)
         diag["inside"] = (gap > 0).all(-1)
         return self._finish(tau, diag)
 
-    def adapt(self, diag: Diag, dt: float) -> None:
-        if self.compensator is not None:
-            self.compensator.step(diag["S"], diag["z2"], dt)
 
-    def reset(self, batch_shape: Sequence[int] = ()) -> None:
-        if self.compensator is not None:
-            self.compensator.reset(batch_shape)
-
-
-class AdaptiveNNController(_GainsMixin, InnerController):
+class AdaptiveNNController(_NNMixin, _GainsMixin, InnerController):
     """Barrier-free adaptive NN comparator (our stand-in for the paper's ref. [33], NOTES §2.2)::
 
         α = q̇_r − k z1,  z2 = q̇ − α,  τ = −z1 − K2 z2 − ŴᵀS(Z) − Jᵀ f
@@ -313,24 +322,9 @@ class AdaptiveNNController(_GainsMixin, InnerController):
         z2 = qd - alpha
         tau = -z1 - _positive(self, "log_K2") * z2 - jacobian_transpose_times(self.robot, q, f)
         diag: Diag = {"z1": z1, "z2": z2, "alpha": alpha, "alpha_dot": alpha_dot}
-        if self.compensator is not None:
-            sig = {"q": q, "qd": qd, "alpha": alpha, "alpha_dot": alpha_dot, "q_r": q_r, "qd_r": qd_r, "qdd_r": qdd_r}
-            nn_out, S = self.compensator(sig)
-            tau = tau - nn_out
-            diag["S"] = S
-        else:
-            nn_out = torch.zeros_like(tau)
-        diag["nn_out"] = nn_out
+        tau = self._subtract_nn(tau, diag, q, qd, alpha, alpha_dot, q_r, qd_r, qdd_r)
         self._barrier_diag(z1, q_r, diag)
         return self._finish(tau, diag)
-
-    def adapt(self, diag: Diag, dt: float) -> None:
-        if self.compensator is not None:
-            self.compensator.step(diag["S"], diag["z2"], dt)
-
-    def reset(self, batch_shape: Sequence[int] = ()) -> None:
-        if self.compensator is not None:
-            self.compensator.reset(batch_shape)
 
 
 class PDController(InnerController):
