@@ -17,16 +17,7 @@ from torch_hri.outer.windows import theta_matrix, window_maps
 N = 4
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # small latency-bound kernels: one thread is faster and immune to oversubscription on shared CI cores
-    # float64 is the precision the checks are written for; both settings are restored for other modules
-    n, dt = torch.get_num_threads(), torch.get_default_dtype()
-    torch.set_num_threads(1)
-    torch.set_default_dtype(torch.float64)
-    yield
-    torch.set_num_threads(n)
-    torch.set_default_dtype(dt)
+pytestmark = pytest.mark.usefixtures("float64_one_thread")
 GAMMAS = (0.3, 0.9, 0.99, 1.0)
 
 

@@ -1,0 +1,17 @@
+import pytest
+import torch
+
+
+@pytest.fixture(scope="module")
+def float64_one_thread():
+    """float64 default dtype and one torch thread for a test module; both restored afterwards.
+
+    The outer-loop checks are written for float64, and their small latency-bound kernels are faster
+    on one thread and immune to oversubscription on shared CI cores.
+    """
+    n, dt = torch.get_num_threads(), torch.get_default_dtype()
+    torch.set_num_threads(1)
+    torch.set_default_dtype(torch.float64)
+    yield
+    torch.set_num_threads(n)
+    torch.set_default_dtype(dt)
