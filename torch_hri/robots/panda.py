@@ -242,7 +242,13 @@ class Panda:
             Z[:, :3, 2] = TJ[:, :3, 2]
             Z[:, :3, 3] = TJ[:, :3, 3]
             Z[:, 3, 3] = 1.0
+            # fold the fixed base pose into joint 1 (linear in cos/sin): one product fewer in the chain
+            A[0], S[0], Z[0] = self._T_base @ A[0], self._T_base @ S[0], self._T_base @ Z[0]
+            mg = self._mass[:, None] * self._gravity  # (7, 3) weight of each body
+            upper = np.triu(np.ones((7, 7)))
+            com_h = np.concatenate([self._com, np.ones((7, 1))], -1)  # (7, 4) homogeneous local COMs
             c = {
+                "mg": t(mg), "msum": t(upper @ mg), "com_h": t(com_h[:, None, :]),
                 "A": t(A), "S": t(S), "Z": t(Z), "T_base": t(self._T_base), "T_tail": t(self._T_tail),
                 "mass": t(self._mass), "com": t(self._com), "inertia": t(self._inertia),
                 "armature": t(self._armature), "gravity": t(self._gravity),
@@ -263,6 +269,10 @@ class Panda:
         (``q._version``), outside autograd: a control step asks for G(q) and Jᵀ(q)f at the same q, and
         FK is most of the cost of either.
         """
+        return self._frames(q)[..., :7, :, :]
+
+    def _frames(self, q: torch.Tensor) -> torch.Tensor:
+        """The 7 joint-body poses and the TCP pose: (..., 8, 4, 4), cached as described in joint_frames."""
         self._check_q("q", q)
         if torch.compiler.is_compiling():  # a traced graph has its own CSE; the cache is Python state
             return self._joint_frames(q)
@@ -277,18 +287,26 @@ class Panda:
 
     def _joint_frames(self, q: torch.Tensor) -> torch.Tensor:
         c = self._const(q)
-        cq, sq = torch.cos(q)[..., None, None], torch.sin(q)[..., None, None]
-        local = cq * c["A"] + sq * c["S"] + c["Z"]  # (..., 7, 4, 4)
-        T = c["T_base"].expand(q.shape[:-1] + (4, 4))
-        frames = []
-        for i in range(7):
-            T = T @ local[..., i, :, :]
+        batch = q.shape[:-1]
+        qf = q.reshape(-1, 7, 1, 1)
+        cq, sq = torch.cos(qf), torch.sin(qf)
+        local = cq * c["A"] + sq * c["S"] + c["Z"]  # (N, 7, 4, 4), T_base folded into the first
+        # the chain as plain 3-D bmm calls: a broadcasting 4-D matmul costs several dispatches each
+        T = local[:, 0]
+        frames = [T]
+        for i in range(1, 7):
+            T = torch.bmm(T, local[:, i])
             frames.append(T)
-        return torch.stack(frames, dim=-3)
+        frames.append(torch.bmm(T, c["T_tail"].expand(qf.shape[0], 4, 4)))
+        return torch.stack(frames, dim=1).reshape(batch + (8, 4, 4))
+
+    def _tcp_pose(self, q: torch.Tensor) -> torch.Tensor:
+        """TCP pose in the world: (..., 4, 4) (from the cached FK pass)."""
+        return self._frames(q)[..., 7, :, :]
 
     def fk(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """TCP position (..., 3) and rotation matrix (..., 3, 3) in the world (= chain root) frame."""
-        T = self.joint_frames(q)[..., -1, :, :] @ self._const(q)["T_tail"]
+        T = self._tcp_pose(q)
         return T[..., :3, 3], T[..., :3, :3]
 
     def _jacobian_from_frames(self, frames: torch.Tensor, T_tcp: torch.Tensor) -> torch.Tensor:
@@ -300,15 +318,14 @@ class Panda:
 
     def jacobian6(self, q: torch.Tensor) -> torch.Tensor:
         """Geometric TCP Jacobian (..., 6, 7): rows 0-2 linear, 3-5 angular (MuJoCo's [jacp; jacr])."""
-        frames = self.joint_frames(q)
-        T_tcp = frames[..., -1, :, :] @ self._const(q)["T_tail"]
-        return self._jacobian_from_frames(frames, T_tcp)
+        frames = self._frames(q)
+        return self._jacobian_from_frames(frames[..., :7, :, :], frames[..., 7, :, :])
 
     def fk_jacobian(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(position (..., 3), rotation (..., 3, 3), J (..., 6, 7)) sharing one FK pass (hot path)."""
-        frames = self.joint_frames(q)
-        T_tcp = frames[..., -1, :, :] @ self._const(q)["T_tail"]
-        return T_tcp[..., :3, 3], T_tcp[..., :3, :3], self._jacobian_from_frames(frames, T_tcp)
+        frames = self._frames(q)
+        T_tcp = frames[..., 7, :, :]
+        return T_tcp[..., :3, 3], T_tcp[..., :3, :3], self._jacobian_from_frames(frames[..., :7, :, :], T_tcp)
 
     def jacobian(self, q: torch.Tensor) -> torch.Tensor:
         """J(q) for the measured force: (..., force_dim, 7) (translational rows when force_dim = 3)."""
@@ -321,10 +338,10 @@ class Panda:
         Column i of the linear rows is z_i x (p − p_i), so (J_vᵀ f)_i = z_i · ((p − p_i) x f): no J is built.
         """
         check_tensor("f", f, (self.force_dim,))
-        frames = self.joint_frames(q)
-        z = frames[..., :3, 2]
-        p = frames[..., :3, 3]
-        pe = (frames[..., -1, :, :] @ self._const(q)["T_tail"])[..., None, :3, 3]
+        frames = self._frames(q)
+        z = frames[..., :7, :3, 2]
+        p = frames[..., :7, :3, 3]
+        pe = frames[..., 7:, :3, 3]  # (..., 1, 3)
         fl = f[..., None, :3]
         tau = (z * torch.linalg.cross(pe - p, fl.expand(p.shape), dim=-1)).sum(-1)
         if self.force_dim == 6:
@@ -344,10 +361,10 @@ class Panda:
             return torch.func.jvp(self.jacobian6, (q,), (qd,))[1]
         if method != "analytic":
             raise ValueError(f"method: expected 'analytic' or 'jvp', got {method!r}")
-        frames = self.joint_frames(q)
-        z = frames[..., :3, 2]
-        p = frames[..., :3, 3]
-        pe = (frames[..., -1, :, :] @ self._const(q)["T_tail"])[..., :3, 3]
+        frames = self._frames(q)
+        z = frames[..., :7, :3, 2]
+        p = frames[..., :7, :3, 3]
+        pe = frames[..., 7, :3, 3]
         cross = lambda a, b: torch.linalg.cross(a, b, dim=-1)  # noqa: E731
         zq = z * qd[..., None]  # (..., 7, 3) joint angular-velocity contributions
         w = torch.cumsum(zq, dim=-2)  # ω_i, inclusive
@@ -407,12 +424,11 @@ class Panda:
     def gravity(self, q: torch.Tensor) -> torch.Tensor:
         """G(q) = −Σ_i m_i J_viᵀ g: (..., 7) (the torque that holds the arm still)."""
         c = self._const(q)
-        frames = self.joint_frames(q)
-        R, p, z = frames[..., :3, :3], frames[..., :3, 3], frames[..., :3, 2]
-        com = p + (R @ c["com"][..., None])[..., 0]
-        mg = c["mass"][..., None] * c["gravity"]  # (7, 3) weight of each body
+        frames = self._frames(q)[..., :7, :3, :]  # (..., 7, 3, 4) = [R | p]
+        p, z = frames[..., 3], frames[..., 2]
+        com = (frames * c["com_h"]).sum(-1)  # [R | p] [c_local; 1]
+        mg, msum = c["mg"], c["msum"]  # (7, 3) weight of each body and its suffix sums Σ_{i>=j} m_i g
         # joint j carries bodies i >= j: G_j = −z_j · Σ_{i>=j} (c_i − p_j) x m_i g (suffix sums as one matmul)
-        msum = c["upper"] @ mg  # (7, 3)
         mcsum = c["upper"] @ torch.linalg.cross(com, mg.expand_as(com), dim=-1)
         moment = mcsum - torch.linalg.cross(p, msum.expand_as(p), dim=-1)
         return -(z * moment).sum(-1)
