@@ -169,15 +169,55 @@ class GaussianRBF(nn.Module):
         self.__dict__["_coef_cache"] = None if want_grad else (key, tuple(c.detach() for c in coef))
         return coef
 
+    def _quadratic_form(self):
+        """−‖u − c‖²/(2v) as a quadratic form in the raw input, for the no-gradient control step.
+
+        With s = 1/scale, o = offset, a = 1/(2v) and w_l = s∘o + c_l (per group)::
+
+            −a‖s∘Z − w_l‖² = Σ_d (−a s_d²) Z_d² + Σ_d (2a s_d w_ld) Z_d − a‖w_l‖²
+
+        Returns M: (G, 2d, l) acting on [Z, Z²] and the bias (G, 1, l), cached while offset, scale
+        and variance are unchanged; None when a gradient is wanted (the forward then takes the
+        path that differentiates through the normalisation).
+        """
+        params = (self.log_scale, self.log_variance, self.offset)
+        if torch.is_grad_enabled() and any(p.requires_grad for p in params):
+            return None
+        key = tuple((p.data_ptr(), p._version, p.dtype, p.device) for p in params)
+        cache = self.__dict__.get("_quad_cache")
+        if cache is not None and cache[0] == key:
+            return cache[1]
+        with torch.no_grad():  # constants of the forward, rebuilt when a parameter changes
+            s = torch.exp(-self.log_scale)  # (G, d)
+            a = (0.5 * torch.exp(-self.log_variance))[:, None, None]  # (G, 1, 1)
+            w = (s * self.offset)[:, :, None] + self.centres_t  # (G, d, l)
+            lin = 2.0 * a * s[:, :, None] * w  # (G, d, l)
+            quad = (-a * (s * s)[:, :, None]).expand_as(lin)  # (G, d, l)
+            M = torch.cat([lin, quad], dim=1).contiguous()
+            bias = -a * (w * w).sum(1, keepdim=True)  # (G, 1, l)
+        val = (M, bias)
+        self.__dict__["_quad_cache"] = (key, val)
+        return val
+
     def forward(self, Z: torch.Tensor) -> torch.Tensor:
         """S(Z): (..., G, l) for Z: (..., G, d)."""
+        # The exponent is floored at −80 (S ≥ 1.8e-35): far nodes would otherwise produce subnormal
+        # numbers, whose slow CPU path made a batch of 4096 paper-layout networks ~10× slower.
+        quad = self._quadratic_form()
+        if quad is not None:
+            # one batched matmul per group over [Z, Z²] with the bias fused in: 7 dispatches
+            # instead of 11 at batch 1, the same flops. Round-off can make the squared distance
+            # slightly negative, i.e. S = 1 + O(1e-15), which is harmless.
+            M, bias = quad
+            batch = Z.shape[:-2]
+            Zf = Z.reshape(-1, self.groups, self.in_dim)
+            X = torch.cat([Zf, Zf * Zf], dim=-1).transpose(0, 1)  # (G, N, 2d)
+            e = torch.baddbmm(bias, X, M).transpose(0, 1)  # (N, G, l)
+            return torch.exp(e.clamp_min(-80.0)).reshape(batch + e.shape[1:])
         inv_scale, a, ac2 = self._coefficients()
         u = (Z - self.offset) * inv_scale
         # −‖u − c‖²/(2v) = (2a u)ᵀc − a‖u‖² − a‖c‖²: one matmul and two passes over the
-        # (..., G, l) output instead of an (..., G, l, d) difference tensor. Round-off can make
-        # the squared distance −1e-16, i.e. S = 1 + 1e-16, which is harmless. The exponent is
-        # floored at −80 (S ≥ 1.8e-35): far nodes would otherwise produce subnormal numbers,
-        # whose slow CPU path made a batch of 4096 paper-layout networks ~10× slower.
+        # (..., G, l) output instead of an (..., G, l, d) difference tensor.
         lin = (u * (2.0 * a)) @ self.centres_t
         bias = a * (u * u).sum(-1, keepdim=True) + ac2
         return torch.exp((lin - bias).clamp_min(-80.0))
