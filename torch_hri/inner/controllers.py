@@ -187,12 +187,14 @@ def _ablf_core(barrier: AsymmetricBarrier, k: torch.Tensor, q, qd, q_r, qd_r, qd
     b = kb - z1
     kab = k * a * b
     T = kab * z1
-    dT = kab + k * (b - a) * z1
-    Tdot = dT * (qd - qd_r)
+    kzba = k * z1 * (b - a)
+    dT = kab + kzba
     if barrier.time_varying:
-        # eq. 39 bounds move with q_r: k̇_a = q̇_r, k̇_b = −q̇_r
-        kad, kbd = barrier.bound_rates(qd_r)
-        Tdot = Tdot + k * z1 * (b * kad + a * kbd)
+        # eq. 39 bounds move with q_r: k̇_a = q̇_r, k̇_b = −q̇_r, so the extra term
+        # k z1 (b k̇_a + a k̇_b) = k z1 (b − a) q̇_r and Ṫ = ∂T/∂z1 (q̇ − q̇_r) + k z1 (b − a) q̇_r
+        Tdot = torch.addcmul(dT * qd, kab, qd_r, value=-1.0)
+    else:
+        Tdot = dT * (qd - qd_r)
     alpha = qd_r - T
     alpha_dot = qdd_r - Tdot
     z2 = qd - alpha
