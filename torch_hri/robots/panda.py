@@ -426,10 +426,16 @@ class Panda:
         c = self._const(q)
         frames = self._frames(q)[..., :7, :3, :]  # (..., 7, 3, 4) = [R | p]
         p, z = frames[..., 3], frames[..., 2]
-        com = (frames * c["com_h"]).sum(-1)  # [R | p] [c_local; 1]
         mg, msum = c["mg"], c["msum"]  # (7, 3) weight of each body and its suffix sums Σ_{i>=j} m_i g
-        # joint j carries bodies i >= j: G_j = −z_j · Σ_{i>=j} (c_i − p_j) x m_i g (suffix sums as one matmul)
-        mcsum = c["upper"] @ torch.linalg.cross(com, mg.expand_as(com), dim=-1)
+        # joint j carries bodies i >= j: G_j = −z_j · Σ_{i>=j} (c_i − p_j) x m_i g (suffix sums as one matmul).
+        # Batched, einsum beats the broadcasting forms ~2-3x (they reduce over tiny strided dims);
+        # for a few robots its own overhead is larger, hence the switch.
+        if q.numel() > 56:
+            com = torch.einsum("...jab,jb->...ja", frames, c["com_h"][:, 0, :])  # [R | p] [c_local; 1]
+            mcsum = torch.einsum("ij,...jk->...ik", c["upper"], torch.linalg.cross(com, mg.expand_as(com), dim=-1))
+        else:
+            com = (frames * c["com_h"]).sum(-1)
+            mcsum = c["upper"] @ torch.linalg.cross(com, mg.expand_as(com), dim=-1)
         moment = mcsum - torch.linalg.cross(p, msum.expand_as(p), dim=-1)
         return -(z * moment).sum(-1)
 
