@@ -248,6 +248,7 @@ class Panda:
             upper = np.triu(np.ones((7, 7)))
             com_h = np.concatenate([self._com, np.ones((7, 1))], -1)  # (7, 4) homogeneous local COMs
             c = {
+                "ASZ": t(np.concatenate([A, S, Z], axis=-2)),  # (7, 12, 4)
                 "mg": t(mg), "msum": t(upper @ mg), "com_h": t(com_h[:, None, :]),
                 "A": t(A), "S": t(S), "Z": t(Z), "T_base": t(self._T_base), "T_tail": t(self._T_tail),
                 "mass": t(self._mass), "com": t(self._com), "inertia": t(self._inertia),
@@ -290,14 +291,25 @@ class Panda:
         batch = q.shape[:-1]
         qf = q.reshape(-1, 7, 1, 1)
         cq, sq = torch.cos(qf), torch.sin(qf)
-        local = cq * c["A"] + sq * c["S"] + c["Z"]  # (N, 7, 4, 4), T_base folded into the first
-        # the chain as plain 3-D bmm calls: a broadcasting 4-D matmul costs several dispatches each
-        T = local[:, 0]
-        frames = [T]
-        for i in range(1, 7):
-            T = torch.bmm(T, local[:, i])
-            frames.append(T)
-        frames.append(torch.bmm(T, c["T_tail"].expand(qf.shape[0], 4, 4)))
+        if qf.shape[0] > 8:
+            # batched: T_i = T_{i−1}(cos A_i + sin S_i + Z_i) = [cos T_{i−1} | sin T_{i−1} | T_{i−1}] [A_i; S_i; Z_i],
+            # one (4N × 12)(12 × 4) GEMM with a shared right factor: ~1.5x cheaper than N tiny
+            # 4×4 products in a bmm
+            T = cq[:, 0] * c["A"][0] + sq[:, 0] * c["S"][0] + c["Z"][0]
+            frames = [T]
+            for i in range(1, 7):
+                T = torch.cat([cq[:, i] * T, sq[:, i] * T, T], dim=-1) @ c["ASZ"][i]
+                frames.append(T)
+            frames.append(T @ c["T_tail"])
+        else:
+            local = cq * c["A"] + sq * c["S"] + c["Z"]  # (N, 7, 4, 4), T_base folded into the first
+            # the chain as plain 3-D bmm calls: a broadcasting 4-D matmul costs several dispatches each
+            T = local[:, 0]
+            frames = [T]
+            for i in range(1, 7):
+                T = torch.bmm(T, local[:, i])
+                frames.append(T)
+            frames.append(torch.bmm(T, c["T_tail"].expand(qf.shape[0], 4, 4)))
         return torch.stack(frames, dim=1).reshape(batch + (8, 4, 4))
 
     def _tcp_pose(self, q: torch.Tensor) -> torch.Tensor:
