@@ -43,7 +43,9 @@ from torch_hri.sim import MujocoPlant
 
 
 def _steps_for(B: int, base: int) -> int:
-    return max(50, base // max(1, B // 4)) if B > 4 else base
+    # at least 40 steps per timed segment (5 rounds): with 10, the first steps after a reset
+    # (cold caches, the first per-robot weight allocation) dominated the B = 256 median
+    return max(200, base // max(1, B // 4)) if B > 4 else base
 
 
 def bench_batch(cfg, panda, ref, B: int, steps: int, controller: str, compile_: bool, rounds: int = 5) -> dict:
