@@ -40,6 +40,7 @@ from typing import Optional, Sequence
 import torch
 import yaml
 
+from eval.panda_tracking import PDConfig
 from torch_hri.baselines import GravityCompensated, PDGravity
 from torch_hri.cli import run_cli
 from torch_hri.config import add_config_arguments, config_from_args, to_dict
@@ -60,12 +61,6 @@ ADAPTIVE = ("ablf_nn_warm", "ablf_nn_cold")
 class TaskConfig:
     motion: str = "heldout"
     t_final: float = 30.0
-
-
-@dataclasses.dataclass
-class PDConfig:
-    K: list[float] = dataclasses.field(default_factory=lambda: [600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0])
-    D: list[float] = dataclasses.field(default_factory=lambda: [50.0, 50.0, 50.0, 20.0, 20.0, 20.0, 10.0])
 
 
 @dataclasses.dataclass

@@ -25,7 +25,7 @@ from typing import Sequence
 import torch
 import yaml
 
-from torch_hri.baselines import GravityCompensated, PDGravity, PIDGravity
+from torch_hri.baselines import FRANKA_D, FRANKA_K, GravityCompensated, PDGravity, PIDGravity
 from torch_hri.cli import run_cli
 from torch_hri.config import add_config_arguments, config_from_args, to_dict
 from torch_hri.inner import ABLFController, AdaptiveNNController, AsymmetricBarrier, RBFCompensator
@@ -55,13 +55,16 @@ class SimConfig:
 
 @dataclasses.dataclass
 class PDConfig:
-    K: list[float] = dataclasses.field(default_factory=lambda: [600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0])
-    D: list[float] = dataclasses.field(default_factory=lambda: [50.0, 50.0, 50.0, 20.0, 20.0, 20.0, 10.0])
+    """franka_ros joint-impedance example gains (the PD baseline of every Panda comparison)."""
+
+    K: list[float] = dataclasses.field(default_factory=lambda: list(FRANKA_K))
+    D: list[float] = dataclasses.field(default_factory=lambda: list(FRANKA_D))
 
 
 @dataclasses.dataclass
 class PIDConfig:
-    K_I: list[float] = dataclasses.field(default_factory=lambda: [3000.0, 3000.0, 3000.0, 3000.0, 1250.0, 750.0, 250.0])
+    # K_I = 10 K: best of the sweep K_I = κ K, κ ∈ {2, …, 18} (docs/panda.md)
+    K_I: list[float] = dataclasses.field(default_factory=lambda: [10.0 * k for k in FRANKA_K])
     i_max: float = 0.05  # rad·s clamp on |∫z1|
 
 
