@@ -96,17 +96,15 @@ class TorqueRateLimiter(nn.Module):
     def forward(self, tau: Tensor) -> Tuple[Tensor, Tensor]:
         """(τ sent: (*B, n), rate-clipped mask: (*B, n) bool) for the command τ: (*B, n)."""
         lim = self.torque_limit.to(tau.dtype)
-        if bool(self.primed):
-            last = self.last.to(tau.dtype)
-            x = last + self.gain * (tau - last) if self.gain < 1.0 else tau
-            step = (self.max_rate * self.dt).to(tau.dtype)
-            d = x - last
-            dc = torch.maximum(torch.minimum(d, step), -step)
-            clipped = dc != d
-            out = last + dc
-        else:
-            out = tau
-            clipped = torch.zeros(tau.shape, dtype=torch.bool, device=tau.device)
+        # branch-free on ``primed`` (torch.export traces no data-dependent branch); unprimed, ``last``
+        # may still have the pre-reset shape, which broadcasts and is discarded by the where
+        last = self.last.to(tau.dtype)
+        x = last + self.gain * (tau - last) if self.gain < 1.0 else tau
+        step = (self.max_rate * self.dt).to(tau.dtype)
+        d = x - last
+        dc = torch.maximum(torch.minimum(d, step), -step)
+        clipped = torch.logical_and(dc != d, self.primed)
+        out = torch.where(self.primed, last + dc, tau)
         out = torch.maximum(torch.minimum(out, lim), -lim)
         self.last = out.detach()
         self.primed = torch.ones((), dtype=torch.bool, device=tau.device)

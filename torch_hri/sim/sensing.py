@@ -10,14 +10,21 @@ command path (torque low-pass, rate limiter, clip, velocity guard, one-sample de
     q̇_m  = (q_m,k − q_m,k−1) / dt                    "difference": the client differentiates q_m itself
     f_m  = f + n_f
 
-with independent zero-mean Gaussian n_q, n_q̇, n_f of per-joint (per-axis) standard deviations,
-drawn from one seeded ``torch.Generator``. :meth:`JointSensor.reset` re-seeds it, so every rollout
-that starts with a reset sees the same noise sequence (controllers are compared on equal terms) and
-a run is reproducible. An optional first-order low-pass on q̇_m (``dq_cutoff_hz``) is the filter a
-client would add. The defaults of :class:`SensingSection` and their sources are in docs/sensing.md.
+with independent zero-mean Gaussian n_q, n_q̇, n_f of per-joint (per-axis) standard deviations.
+They come from the counter-based generator of :mod:`torch_hri.deploy.prng` (stream
+:data:`STREAM_SENSOR` of the seed): at the k-th sample since :meth:`JointSensor.reset` the module draws
+the standard normals of counters k·c … k·c + c − 1, c = numel(q) + numel(q̇) + numel(f), in that order
+(q's, then q̇'s, then f's, each in row-major order), and scales them by the standard deviations. The
+state is one int64 step counter, so the sensor scripts, exports with ``torch.export`` and saves with
+the module, and a C++ program running the saved module draws the same numbers. A reset sets the counter
+to 0: every rollout that starts with a reset sees the same noise (controllers are compared on equal
+terms) and a run is reproducible. An optional first-order low-pass on q̇_m (``dq_cutoff_hz``) is the
+filter a client would add. The defaults of :class:`SensingSection` and their sources are in
+docs/sensing.md.
 
-Shapes: q, q̇ (*B, n); f (*B, m). float32 or float64. The module keeps its state in tensors and a
-generator attribute, so it scripts with ``torch.jit.script``.
+Shapes: q, q̇ (*B, n); f (*B, m). float32 or float64; the normals are drawn in float64 whatever the
+dtype, so float32 and float64 runs see the same noise. Branch-free (``torch.where`` on the state), so
+``torch.export`` traces it.
 """
 
 from __future__ import annotations
@@ -29,17 +36,21 @@ from typing import List, Optional, Sequence, Tuple, Union
 import torch
 from torch import Tensor, nn
 
+from ..deploy.prng import counter_normal, stream_key
 from ..inner.limiter import (LIBFRANKA_MAX_TORQUE_RATE, JointVelocityGuard, TorqueRateLimiter, lowpass_gain,
                              torque_rate_metrics, velocity_limit_violations)
 from ..validation import check_batch_shape, per_joint
 
-__all__ = ["JointSensor", "SensingSection", "CommandPath", "DQ_SOURCES", "resolve_per_joint", "command_path",
+__all__ = ["JointSensor", "STREAM_SENSOR", "SensingSection", "CommandPath", "DQ_SOURCES", "resolve_per_joint", "command_path",
            "command_metrics", "COMMAND_METRIC_DEFINITIONS"]
 
 #: How q̇_m is formed (module docstring).
 DQ_SOURCES = ("measured", "difference")
 
 PerJoint = Union[float, List[float], None]
+
+#: stream of the counter-based generator for the sensor noise (the demo scenario uses streams 1 and 2)
+STREAM_SENSOR = 3
 
 
 class JointSensor(nn.Module):
@@ -52,7 +63,7 @@ class JointSensor(nn.Module):
         q_noise_std, dq_noise_std: per joint [rad], [rad/s], >= 0. f_noise_std: per axis [N], >= 0.
         dq_source: one of :data:`DQ_SOURCES`.
         dq_cutoff_hz: optional first-order low-pass on q̇_m [Hz] (None: none).
-        seed: seed of the noise generator (re-applied by :meth:`reset`).
+        seed: seed of the noise generator; :meth:`reset` restarts its stream.
     """
 
     def __init__(self, n_dof: int, force_dim: int = 3, dt: float = 1e-3, q_resolution: float | Sequence[float] = 0.0,
@@ -75,21 +86,24 @@ class JointSensor(nn.Module):
         self.dq_source = dq_source
         self.dq_gain = 1.0 if dq_cutoff_hz is None else lowpass_gain(self.dt, float(dq_cutoff_hz))
         self.seed = int(seed)
+        self.key = stream_key(self.seed, STREAM_SENSOR)
         nn_ = "nonnegative"
         self.register_buffer("q_resolution", per_joint("q_resolution", q_resolution, n_dof, dtype, sign=nn_))
         self.register_buffer("q_noise_std", per_joint("q_noise_std", q_noise_std, n_dof, dtype, sign=nn_))
         self.register_buffer("dq_noise_std", per_joint("dq_noise_std", dq_noise_std, n_dof, dtype, sign=nn_))
         self.register_buffer("f_noise_std", per_joint("f_noise_std", f_noise_std, force_dim, dtype, sign=nn_))
-        self.generator = torch.Generator().manual_seed(self.seed)
+        self.register_buffer("count", torch.zeros((), dtype=torch.int64))
         self.register_buffer("last_q", torch.zeros(n_dof, dtype=dtype))
         self.register_buffer("last_dq", torch.zeros(n_dof, dtype=dtype))
         self.register_buffer("primed", torch.zeros((), dtype=torch.bool))
 
-    def _noise(self, like: Tensor, std: Tensor) -> Tensor:
-        # drawn in float64 on the CPU generator whatever the signal's dtype/device, so float32 and
-        # float64 runs (and CPU and GPU runs) see the same noise sequence
-        z = torch.randn(like.shape, generator=self.generator, dtype=torch.float64)
-        return z.to(like.device, like.dtype) * std.to(like.device, like.dtype)
+    def _normals(self, q: Tensor, qd: Tensor, f: Tensor) -> Tuple[Tensor, Tensor, Tensor]:
+        """The standard normals of this sample for q, q̇, f (module docstring), in their shapes, float64."""
+        nq, nd, nf = q.numel(), qd.numel(), f.numel()
+        c = nq + nd + nf
+        counter = self.count.to(q.device) * c + torch.arange(c, dtype=torch.int64, device=q.device)
+        z = counter_normal(self.key, counter)
+        return z[:nq].reshape(q.shape), z[nq:nq + nd].reshape(qd.shape), z[nq + nd:].reshape(f.shape)
 
     def quantise(self, q: Tensor) -> Tensor:
         """Δ · round(q / Δ) per joint (joints with Δ = 0 pass through): (*B, n)."""
@@ -99,29 +113,29 @@ class JointSensor(nn.Module):
 
     def forward(self, q: Tensor, qd: Tensor, f: Tensor) -> Tuple[Tensor, Tensor, Tensor]:
         """(q_m: (*B, n), q̇_m: (*B, n), f_m: (*B, m)) for the true q, q̇, f."""
-        q_m = self.quantise(q + self._noise(q, self.q_noise_std))
+        zq, zd, zf = self._normals(q, qd, f)
+        q_m = self.quantise(q + zq.to(q.dtype) * self.q_noise_std.to(q.dtype))
         if self.dq_difference:
-            if bool(self.primed):
-                dq = (q_m - self.last_q.to(q_m.dtype)) / self.dt
-            else:
-                dq = qd  # no previous sample yet: the first reading is the true velocity
+            # no previous sample yet: the first reading is the true velocity
+            dq = torch.where(self.primed, (q_m - self.last_q.to(q_m.dtype)) / self.dt, qd)
         else:
-            dq = qd + self._noise(qd, self.dq_noise_std)
-        if self.dq_gain < 1.0 and bool(self.primed):
+            dq = qd + zd.to(qd.dtype) * self.dq_noise_std.to(qd.dtype)
+        if self.dq_gain < 1.0:
             last = self.last_dq.to(dq.dtype)
-            dq = last + self.dq_gain * (dq - last)
-        f_m = f + self._noise(f, self.f_noise_std)
+            dq = torch.where(self.primed, last + self.dq_gain * (dq - last), dq)
+        f_m = f + zf.to(f.dtype) * self.f_noise_std.to(f.dtype)
         self.last_q = q_m.detach()
         self.last_dq = dq.detach()
         self.primed = torch.ones((), dtype=torch.bool, device=q.device)
+        self.count = self.count + 1
         return q_m, dq, f_m
 
     @torch.jit.export
     def reset(self, batch_shape: List[int] = ()) -> None:
-        """Re-seed the noise, forget the previous sample; ``batch_shape`` sizes the state."""
+        """Restart the noise stream, forget the previous sample; ``batch_shape`` sizes the state."""
         if not torch.jit.is_scripting():
             check_batch_shape(batch_shape)
-            self.generator.manual_seed(self.seed)
+        self.count = torch.zeros((), dtype=torch.int64, device=self.count.device)
         self.last_q = torch.zeros(list(batch_shape) + [self.n_dof], dtype=self.last_q.dtype, device=self.last_q.device)
         self.last_dq = torch.zeros_like(self.last_q)
         self.primed = torch.zeros((), dtype=torch.bool, device=self.last_q.device)
@@ -163,7 +177,7 @@ class CommandPath(nn.Module):
         else:
             out, clipped = tau, torch.zeros(tau.shape, dtype=torch.bool, device=tau.device)
         if self.delay:
-            applied = self.held.to(out.dtype) if bool(self.primed) else out
+            applied = torch.where(self.primed, self.held.to(out.dtype), out)
             self.held = out.detach()
             self.primed = torch.ones((), dtype=torch.bool, device=tau.device)
         else:
