@@ -64,6 +64,24 @@ plant:             # the controller's model is the nominal Panda; the plant is p
   mass_scale: [0.8, 1.2]
   extra_damping: [0.0, 0.5]
   frictionloss: [0.0, 0.3]
+sensing:           # the controller's sensors and command path (docs/sensing.md); off: exact q, qd and an ideal actuator
+  enabled: false     # configs/hri_demo_sensing.yaml turns it on (with model-derived inner gains: k_i 50 diverges under it)
+  seed: 0
+  q_resolution: 1.0e-5     # rad, encoder step
+  q_noise_std: 5.0e-6      # rad
+  dq_source: measured      # the robot's velocity estimate + noise (or `difference`)
+  dq_noise_std: 1.0e-3     # rad/s
+  dq_cutoff_hz: null
+  f_noise_std: 0.0         # N; the demo's force-sensor noise is human.noise_std
+  command_delay: true      # the torque of sample k acts from k+1
+  rate_limiter: true       # libfranka limitRate, 1000 N m/s
+  max_torque_rate: 1000.0
+  torque_cutoff_hz: 100.0  # libfranka's command low-pass
+  torque_limit: null       # null: the Panda's
+  velocity_limit: null     # null: the Panda's
+  velocity_guard: true
+  velocity_guard_ratio: 0.9
+  velocity_guard_damping: 20.0
 output:
   tensorboard: true
   plots: true

@@ -273,27 +273,41 @@ def test_deployed_double_loop_equals_the_demo_components(panda, variant):
     assert float(ref.abs().max()) > 1.0  # the inputs drive the loop, not a trivial zero torque
 
 
-def test_deployed_double_loop_carries_a_command_path(panda):
-    """A CommandPath (velocity guard, libfranka rate limiter, one-sample delay) inside the deployed step:
-    scripted equals eager, the delay holds τ back one sample, and the path changes the torque."""
+def test_deployed_double_loop_carries_the_sensor_and_the_command_path(panda):
+    """The sensing section's JointSensor (counter-based noise) and CommandPath (velocity guard, libfranka rate
+    limiter, one-sample delay) inside the deployed step: scripted equals eager, torch.export equals eager to
+    round-off over a run (the state advances), the delay holds τ back one sample, and each part changes τ."""
     from torch_hri.sim.sensing import SensingSection
 
     class Limits:
-        torque_limit, velocity_limit = panda.torque_limit, None
+        torque_limit, velocity_limit = panda.torque_limit, panda.velocity_limit
 
-    _, command = SensingSection(enabled=True).build(7, 3, 1e-3, model=Limits(), dtype=D)
-    plain = DeployedDoubleLoop(_small_cfg(), panda=PandaModule(panda))
-    dl = DeployedDoubleLoop(_small_cfg(), panda=PandaModule(panda), command=command)
+    def build(sensing=True, command=True, seed=0):
+        sensor, path = SensingSection(enabled=True, seed=seed, q_noise_std=1e-4).build(7, 3, 1e-3, model=Limits(), dtype=D)
+        return DeployedDoubleLoop(_small_cfg(), panda=PandaModule(panda), sensor=sensor if sensing else None,
+                                  command=path if command else None)
+
     inputs = _loop_inputs(panda, 40)
+    dl = build()
     with torch.no_grad():
         first = copy.deepcopy(dl)(*inputs[0])
         e, s = copy.deepcopy(dl), torch.jit.script(copy.deepcopy(dl))
+        p = torch.export.export(copy.deepcopy(dl), inputs[0]).module()
         te = torch.cat([e(*x) for x in inputs])
         ts = torch.cat([s(*x) for x in inputs])
-        tp = torch.cat([plain(*x) for x in inputs])
+        tp = torch.cat([p(*x) for x in inputs])
+        plain = build(False, False)
+        t0 = torch.cat([plain(*x) for x in inputs])
+        cmd_only = build(False, True)
+        tc = torch.cat([cmd_only(*x) for x in inputs])
+        other_seed = build(seed=1)
+        t1 = torch.cat([other_seed(*x) for x in inputs])
     torch.testing.assert_close(ts, te, rtol=0, atol=0)
+    torch.testing.assert_close(tp, te, rtol=0, atol=1e-9)
     torch.testing.assert_close(first, te[:1], rtol=0, atol=0)  # the first sample passes (nothing held yet)
-    assert float((te - tp).abs().max()) > 1.0
+    assert float((tc - t0).abs().max()) > 1.0  # the command path acts
+    assert float((te - tc).abs().max()) > 1e-3  # the sensor noise reaches the torque
+    assert float((t1 - te).abs().max()) > 1e-3  # and is the seed's
 
 
 def test_deployed_double_loop_float32_scripts_and_exports_like_eager(panda):

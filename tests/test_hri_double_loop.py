@@ -189,3 +189,30 @@ def test_indirect_method_runs_in_the_demo(tmp_path):
     assert res["opfb"]["method"] == "indirect" and all(res["opfb"]["converged"])
     assert max(res["K_rel_err"]) < 0.5  # 3 s of closed-loop data; the full demo is in docs/hri_demo.md
     assert isinstance(res["warnings"], list) and all(w.startswith("axis ") for w in res["warnings"])
+
+
+def test_demo_with_sensing_on(demo, tmp_path, capsys):
+    """sensing.enabled: the controller sees the JointSensor's readings and its torque goes through the command
+    path (the model-derived, lag-aware inner gains of configs/hri_demo_sensing.yaml); the run keeps its bounds
+    and reports the per-step command metrics (the exact-sensor run has none). A bad sensing key is a one-line
+    error naming it, before anything is written."""
+    out = tmp_path / "sens"
+    sets = REDUCED + ["output.plots=false", "output.tensorboard=false"]
+    argv = ["--out", str(out), "--config", "configs/hri_demo_sensing.yaml"] + sum((["--set", s] for s in sets), [])
+    assert run_cli(hri_demo.main, argv) == 0
+    res = json.loads((out / "result.json").read_text())
+    assert res["config"]["sensing"]["enabled"] and res["config"]["inner"]["k_i"] is None
+    s = res["summary"]
+    assert s["finite"] and s["bounds_held"] and s["joint_limit_violations"] == 0
+    for p in res["phases"].values():
+        assert p["tcp_tracking_error_rms_m"] < 1e-3
+    cmd = res["sensing"]["command"]
+    assert len(cmd["max_torque_rate"]) == 7 and 0 < cmd["p99_torque_rate"] < 1000
+    assert cmd["velocity_limit_violations"] == 0
+    # the held u steps every h (and the episode starts) can put torque steps above 1000 N m/s into the
+    # pre-limiter command: counted, and what the low-pass leaves of them is clipped (docs/sensing.md)
+    over = max(cmd["max_torque_rate"]) > 1000.0
+    assert (cmd["torque_rate_violations"] > 0) == over and 0 <= cmd["rate_limiter_active_fraction"] < 0.01
+    assert demo[1]["sensing"] == {"enabled": False}
+    assert run_cli(hri_demo.main, ["--out", str(tmp_path / "bad"), "--set", "sensing.dq_source=encoder"]) == 1
+    assert "sensing.dq_source" in capsys.readouterr().err and not (tmp_path / "bad").exists()

@@ -5,6 +5,7 @@ import math
 
 import pytest
 import torch
+from torch import nn
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -189,3 +190,74 @@ def test_metrics_and_section():
     sensor, path = SensingSection(velocity_limit=2.0).build(2, 3, 1e-3)
     assert path.guard is not None and path.limiter is not None and path.delay
     assert SensingSection(enabled=False).build(2, 3, 1e-3) == (None, None)
+
+
+def test_sensor_noise_is_the_counter_stream_and_exports():
+    """The documented draw (sample k: normals of counters k·c … k·c + c − 1 of stream STREAM_SENSOR, q's then
+    q̇'s then f's) is what the module adds; a reset restarts it; scripted and ``torch.export``-ed modules
+    (branch-free on ``primed``) give the eager numbers, also through the difference velocity and a delay."""
+    from torch_hri.deploy.controller import StateCommit
+    from torch_hri.prng import counter_normal, stream_key
+    from torch_hri.sim.sensing import STREAM_SENSOR
+
+    n, m, B = 3, 2, 4
+    std_q, std_dq, std_f = torch.tensor([1e-3, 2e-3, 0.0]), torch.tensor([0.1, 0.0, 0.3]), torch.tensor([0.5, 0.7])
+    s = JointSensor(n, m, q_noise_std=std_q.tolist(), dq_noise_std=std_dq.tolist(), f_noise_std=std_f.tolist(), seed=11)
+    s.reset([B])
+    g = torch.Generator().manual_seed(2)
+    xs = [tuple(torch.randn(B, k, generator=g, dtype=torch.float64) for k in (n, n, m)) for _ in range(5)]
+    out = [s(*x) for x in xs]
+    key, c = stream_key(11, STREAM_SENSOR), 2 * B * n + B * m
+    for k in (0, 4):
+        z = counter_normal(key, k * c + torch.arange(c))
+        q, qd, f = xs[k]
+        torch.testing.assert_close(out[k][0], q + z[:B * n].reshape(B, n) * std_q, rtol=0, atol=1e-15)
+        torch.testing.assert_close(out[k][1], qd + z[B * n:2 * B * n].reshape(B, n) * std_dq, rtol=0, atol=1e-15)
+        torch.testing.assert_close(out[k][2], f + z[2 * B * n:].reshape(B, m) * std_f, rtol=0, atol=1e-15)
+    s.reset([B])
+    assert torch.equal(s(*xs[0])[1], out[0][1])
+
+    def make():
+        sensor = JointSensor(n, m, q_resolution=1e-4, q_noise_std=1e-4, f_noise_std=0.2, dq_source="difference",
+                             dq_cutoff_hz=50.0, seed=5)
+        path = CommandPath(n, TorqueRateLimiter(n, 1000.0, 5.0, cutoff_hz=100.0),
+                           JointVelocityGuard(n, 1.0, 10.0), delay=True)
+
+        class Both(nn.Module):
+            def __init__(self):
+                super().__init__()
+                self.sensor, self.path = sensor, path
+
+            def forward(self, q, qd, f, tau):
+                q_m, qd_m, f_m = self.sensor(q, qd, f)
+                sent, applied, clipped = self.path(tau * (1 + q_m.sum(-1, keepdim=True)), qd_m)
+                return q_m, qd_m, f_m, applied, clipped
+
+        mod = Both()
+        mod.sensor.reset([B])
+        mod.path.reset([B])
+        return mod
+
+    seq = [x + (30 * torch.randn(B, n, generator=g, dtype=torch.float64),) for x in xs]
+    eager = make()
+    ref = [eager(*x) for x in seq]
+    assert any(bool(r[4].any()) for r in ref)  # the rate limit acts on these commands
+    scripted = torch.jit.script(make())
+
+    class Committed(nn.Module):  # how the deployed step exports rebound state (torch_hri.deploy.controller)
+        def __init__(self, inner):
+            super().__init__()
+            self.inner = inner
+            self._commit = StateCommit(inner)
+
+        def forward(self, *x):
+            snap = self._commit.snapshot()
+            out = tuple(o.clone() for o in self.inner(*x))
+            self._commit.commit(snap)
+            return out
+
+    prog = torch.export.export(Committed(make()), seq[0]).module()
+    for name, mod in (("script", scripted), ("export", prog)):
+        for i, (x, r) in enumerate(zip(seq, ref)):
+            for j, (a, b) in enumerate(zip(mod(*x), r)):
+                torch.testing.assert_close(a, b, rtol=0, atol=1e-13, msg=f"{name} step {i} output {j}")

@@ -258,7 +258,7 @@ class DeployedDoubleLoop(nn.Module):
 
     ``forward(q, qd, F, t) -> tau`` (1, 7). ``reset()`` returns every state to t = 0 with the initial weights.
     Both optional parts are reset to batch (1,) here and run inside the scripted / exported step; their
-    randomness must come from tensor state (as :mod:`torch_hri.deploy.prng`) for C++ to draw the same numbers.
+    randomness must come from tensor state (as :mod:`torch_hri.prng`) for C++ to draw the same numbers.
     """
 
     def __init__(self, cfg: HRIDemoConfig, L: Optional[Tensor] = None, W: Optional[Tensor] = None,

@@ -3,7 +3,7 @@
 :class:`~torch_hri.hri.scenario.DemoScenario` draws from a ``torch.Generator`` and keeps its state in
 Python; here the same world is a pair of TorchScript / ``torch.export`` modules, so a closed loop can
 run with no Python (``deploy/hri_rt``), and every random number comes from the counter-based generator
-of :mod:`torch_hri.deploy.prng`, keyed on the step index: C++ and Python draw the same numbers.
+of :mod:`torch_hri.prng`, keyed on the step index: C++ and Python draw the same numbers.
 
 Per Cartesian axis (coordinates relative to the home TCP), at inner step k = round(t / dt):
 
@@ -29,7 +29,7 @@ import torch
 from torch import Tensor, nn
 
 from ..hri.config import HRIDemoConfig
-from .prng import counter_normal, counter_uniform, stream_key
+from ..prng import counter_normal, counter_uniform, stream_key
 
 __all__ = ["Exosystem", "ScenarioModule", "STREAM_SEGMENT", "STREAM_FORCE_NOISE"]
 

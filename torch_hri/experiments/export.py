@@ -44,6 +44,7 @@ from torch_hri.robots.panda import Panda
 from torch_hri.robots.panda_module import PandaModule
 from torch_hri.runs import add_output_arguments, prepare_run_dir, provenance
 from torch_hri.sim.mujoco_plant import MujocoPlant
+from torch_hri.sim.sensing import command_path
 
 __all__ = ["DTYPES", "EXPORT_FILES", "AOTI_FILE", "load_aoti", "META_FORMAT", "TOL_Q", "TOL_TAU", "build_modules", "export_dir",
            "check_trajectory", "main"]
@@ -58,7 +59,8 @@ TOL_Q, TOL_TAU = 1e-9, 1e-6  # rad, N·m: C++ against Python on the same modules
 def build_modules(cfg: HRIDemoConfig, checkpoint: str | Path | None = None, dtype: torch.dtype = torch.float64):
     """(config, controller, scenario, perturbed plant MjModel, base MJCF text, law description).
 
-    The eager modules: :class:`DeployedDoubleLoop` (with the checkpoint's law and weights, if given) and
+    The eager modules: :class:`DeployedDoubleLoop` (with the checkpoint's law and weights, if given; with the
+    ``sensing`` section's joint sensor and command path inside when ``sensing.enabled``) and
     :class:`ScenarioModule`, both in ``dtype``; the plant drawn exactly as the demo's
     (``MujocoPlant(1, perturbation, seed)``).
     """
@@ -71,7 +73,8 @@ def build_modules(cfg: HRIDemoConfig, checkpoint: str | Path | None = None, dtyp
         law = f"learned law and network weights of {checkpoint}"
     plant = MujocoPlant(1, perturbation=cfg.plant.perturbation(), seed=cfg.plant.seed, kinematics=panda)
     validate_config(cfg, plant.dt)
-    ctrl = DeployedDoubleLoop(cfg, L, W, PandaModule(panda), plant.dt)
+    sensor, command, _ = command_path(cfg.sensing, plant, 7)  # (None, None) unless sensing.enabled
+    ctrl = DeployedDoubleLoop(cfg, L, W, PandaModule(panda), plant.dt, sensor=sensor, command=command)
     scen = ScenarioModule(cfg, ctrl.p_home.reshape(3), plant.dt)
     ctrl.to(dtype)
     scen.to(dtype)
@@ -141,9 +144,14 @@ def export_dir(out: Path, cfg: HRIDemoConfig, checkpoint=None, dtype_name: str =
         "site": "tcp",
         "law": law,
         "controller": {"file": "controller.ts", "program": "controller.pt2",
-                       "inputs": ["q (1, 7) rad", "qd (1, 7) rad/s", "F_meas (1, 3) N on the TCP, world frame",
+                       "inputs": ["q (1, 7) rad", "qd (1, 7) rad/s", "F_meas (1, 3) N on the TCP, world frame"
+                                  + ("; with sensing on, q and qd are the true ones: the simulated sensor is inside"
+                                     if cfg.sensing.enabled else ""),
                                   "t () float64 s, t = k dt from 0, one call per step"],
-                       "outputs": ["tau (1, 7) N·m, saturated at the torque limits"]},
+                       "outputs": ["tau (1, 7) N·m, saturated at the torque limits" + (
+                           "; with sensing on: after the command path (velocity guard, low-pass, rate limiter, "
+                           "clip, one-sample delay), what the motors apply" if cfg.sensing.enabled else "")],
+                       "sensing": to_dict(cfg.sensing)},
         "scenario": {"file": "scenario.ts",
                      "inputs": ["t () float64 s", "p (1, 3) m TCP position, world", "v (1, 3) m/s TCP velocity, world"],
                      "outputs": ["F_true (1, 3) N, applied at the TCP", "F_meas (1, 3) N, to the controller"]},

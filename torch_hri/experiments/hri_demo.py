@@ -35,6 +35,7 @@ from torch_hri.outer.diagnostics import result_warnings
 from torch_hri.outer.indirect import indirect_warnings
 from torch_hri.io import atomic_write_json, atomic_write_text
 from torch_hri.resources import resolve_config
+from torch_hri.sim.sensing import COMMAND_METRIC_DEFINITIONS
 
 # ------------------------------------------------------------------------------------------ results
 
@@ -90,6 +91,9 @@ def build_result(res: DoubleLoopResult, cfg: HRIDemoConfig, wall_s: float) -> di
         "sim_time_s": res.timing["sim_s"], "loop_wall_s": res.timing["loop_s"], "run_time_s": wall_s,
     }
     out["max_abs_torque"] = m["max_abs_torque"]
+    out["sensing"] = {"enabled": cfg.sensing.enabled}
+    if "command" in m:
+        out["sensing"]["command"] = m["command"]
     out["definitions"] = {
         "impedance": "u = -K xi on xi = [xdot, x, s1, s2]; damping = -K[0] (N s/m), stiffness = -K[1] (N/m), "
                      "ff_s1 = -K[2], ff_s2 = -K[3]; learned K recovered from the learned Pbar (docs/paper_notes.md §1.6)",
@@ -97,6 +101,7 @@ def build_result(res: DoubleLoopResult, cfg: HRIDemoConfig, wall_s: float) -> di
                    "torch_hri.hri.double_loop.true_outer_model",
         "min_margin_rad": "min over samples and joints of min(z1 + k_a, k_b - z1), eq. 39 bounds",
         "joint_error": "z1 = q - q_r (rad); tcp_tracking_error: |x - x_r| (m)",
+        "sensing.command": COMMAND_METRIC_DEFINITIONS,
     }
     out["config"] = to_dict(cfg)
     return out

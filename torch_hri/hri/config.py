@@ -11,10 +11,11 @@ from typing import Optional
 
 from ..config import OutputSection
 from ..robots.perturb import PlantSection
+from ..sim.sensing import PerJoint, SensingSection
 
 __all__ = [
     "PhaseConfig", "OuterLoopConfig", "AdmittanceConfig", "ContactConfig", "HumanModelConfig", "InnerLoopConfig",
-    "IKConfig", "PlantConfig", "OutputConfig", "HRIDemoConfig", "validate_config", "resolved_gamma", "METHODS",
+    "IKConfig", "PlantConfig", "DemoSensingConfig", "OutputConfig", "HRIDemoConfig", "validate_config", "resolved_gamma", "METHODS",
     "PHASES",
 ]
 
@@ -138,6 +139,19 @@ class PlantConfig(PlantSection):
 
 
 @dataclasses.dataclass
+class DemoSensingConfig(SensingSection):
+    """``sensing:`` the joint sensor and the command path of the demo (the keys of
+    :class:`~torch_hri.sim.sensing.SensingSection`, docs/sensing.md). Off by default, so the demo's
+    published numbers stay those of exact q, q̇ and an ideal actuator; on, the controller sees quantised,
+    noisy q and q̇ and its torque goes through libfranka's low-pass, rate limiter and clip, the velocity
+    guard and the one-sample delay, in the Python demo and inside the exported controller alike.
+    ``f_noise_std`` defaults to 0: the demo's force-sensor noise is ``human.noise_std``."""
+
+    enabled: bool = False
+    f_noise_std: PerJoint = 0.0
+
+
+@dataclasses.dataclass
 class OutputConfig(OutputSection):
     """``output:`` the shared keys, TensorBoard and log periods, and the render size."""
 
@@ -159,6 +173,7 @@ class HRIDemoConfig:
     inner: InnerLoopConfig = dataclasses.field(default_factory=InnerLoopConfig)
     ik: IKConfig = dataclasses.field(default_factory=IKConfig)
     plant: PlantConfig = dataclasses.field(default_factory=PlantConfig)
+    sensing: DemoSensingConfig = dataclasses.field(default_factory=DemoSensingConfig)
     output: OutputConfig = dataclasses.field(default_factory=OutputConfig)
 
 
@@ -227,6 +242,7 @@ def validate_config(cfg: HRIDemoConfig, dt: float = 1e-3) -> None:
         _bad("inner.feedforward", f"must be 'none' or 'nominal', got {cfg.inner.feedforward!r}")
     if len(cfg.inner.nn_scale) != 4 or min(cfg.inner.nn_scale) <= 0:
         _bad("inner.nn_scale", f"expected 4 values > 0 (q, q̇, α, α̇), got {cfg.inner.nn_scale}")
+    cfg.sensing.validate("sensing")
     if cfg.output.log_every < 1 or cfg.output.tb_every < 1:
         _bad("output.log_every", "log_every and tb_every must be >= 1")
 

@@ -9,7 +9,11 @@ M_d ẍ_r + C_d ẋ_r + u = F, with u the interaction law (eq. 32) updated every
 Inverse kinematics turns x_r into q_r, q̇_r, q̈_r (:class:`~torch_hri.hri.reference.CartesianReference`)
 and the inner loop is the ABLF + RBFNN law (eq. 46) with the eq. 39 bounds a margin inside the joint
 limits, gravity compensation and the nominal feed-forward (:func:`~torch_hri.hri.builders.build_inner`);
-torques are saturated at the Panda's limits.
+torques are saturated at the Panda's limits. With ``sensing.enabled`` the controller and the outer loop see
+the measured q, q̇ and force of :class:`~torch_hri.sim.sensing.JointSensor` and the saturated torque goes
+through the :class:`~torch_hri.sim.sensing.CommandPath` (libfranka's low-pass, rate limiter and clip, the
+velocity guard, the one-sample delay) before it reaches the plant; the physics (contact, human) acts on the
+true state.
 
 Phases (:class:`~torch_hri.hri.schedule.PhaseSchedule`): ``collect`` (behaviour law greedy for P̄0 plus
 the sum-of-sines exploration, one episode per segment), ``learn`` (the batched OPFB solve over the
@@ -26,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from types import SimpleNamespace
 from typing import Callable, Optional
 
 import torch
@@ -37,6 +42,7 @@ from ..outer.metrics import recover_K
 from ..outer.windows import window_maps
 from ..robots.panda import Panda
 from ..sim.mujoco_plant import MujocoPlant
+from ..sim.sensing import command_metrics, command_path
 from .admittance import AXES, impedance_from_gain
 from .builders import build_admittance, build_inner
 from .checkpoint import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint
@@ -68,7 +74,8 @@ class DoubleLoopResult:
     F (S, 3) measured force, u (S, 3), x / x_r / x_d / x_e (S, 3) [m, from home], q, q_r, z1,
     k_a, k_b, tau (S, 7), margin (S,), w_norm (S,), nn_out (S, 7). Outer samples: u_outer,
     y_outer, cost_outer (K, 3) and phase_outer (K,). ``learned`` is the phase-2 result;
-    ``metrics`` summary numbers; ``timing`` wall-clock seconds."""
+    ``metrics`` summary numbers (with sensing on, ``metrics["command"]``: the
+    :data:`~torch_hri.sim.sensing.COMMAND_METRIC_DEFINITIONS` of every step); ``timing`` wall-clock seconds."""
 
     logs: dict
     learned: Optional[LearnedLaw]
@@ -98,6 +105,7 @@ class DoubleLoop:
         self.controller, self.ablf, self.compensator, self.barrier = build_inner(cfg, self.panda, dt=self.dt)
         self.saturation = TorqueSaturation(self.panda.torque_limit, self.panda.n_dof)
         self.admittance = build_admittance(cfg)
+        self.sensor, self.command, self.command_limits = command_path(cfg.sensing, plant, self.panda.n_dof)
         self.scenario = DemoScenario(cfg, self.dt)
         self.schedule = PhaseSchedule.from_config(cfg, self.dt)
         self.learned: Optional[LearnedLaw] = None
@@ -121,6 +129,9 @@ class DoubleLoop:
                           dtype=torch.float64)
         st = plant.reset(panda.q_home[None].to(torch.float64), torch.zeros(1, panda.n_dof, dtype=torch.float64))
         self.controller.reset((1,))
+        for part in (self.sensor, self.command):
+            if part is not None:
+                part.reset([1])
         q0 = st.q.clone()
         p_home, R_home = panda.fk(q0)
         ik = CartesianReference(panda, cfg.ik, q0, R_home)
@@ -130,6 +141,7 @@ class DoubleLoop:
         episodes = EpisodeRecorder()
         logs = {k: [] for k in _LOG_KEYS}
         outer = {k: [] for k in ("u", "y", "s", "cost", "phase")}
+        command_log = {k: [] for k in ("tau_cmd", "qd", "rate_clipped")}  # every step, with sensing on
         k_outer, t_solve = 0, 0.0
         lo, hi = self.barrier.lower, self.barrier.upper
         it = range(sch.total)
@@ -160,8 +172,15 @@ class DoubleLoop:
                 xdd = (xd - xd_prev) / dt  # the previous step's TCP acceleration (MuJoCo: q̇⁺ = q̇ + dt q̈)
                 xd_prev = xd
                 F_true, F_meas = scen.forces(x, xd, xdd, s)
+                x_m, xd_m = x, xd  # the TCP as the controller measures it (y of outer.output = measured)
+                if self.sensor is not None:  # the controller's view; the world above acts on the true state
+                    q, qd, F_meas = self.sensor(q, qd, F_meas)
+                    if o.output == "measured":
+                        p_m, _, J6_m = panda.fk_jacobian(q)
+                        x_m = p_m - p_home
+                        xd_m = (J6_m[..., :3, :] @ qd[..., None])[..., 0]
                 if k % sch.n_hold == 0:  # outer sample: y_k, then u_k held for h (zero-order hold)
-                    y = torch.stack([xd_r, x_r, s[..., 0]] if o.output == "reference" else [xd, x, s[..., 0]], -1)
+                    y = torch.stack([xd_r, x_r, s[..., 0]] if o.output == "reference" else [xd_m, x_m, s[..., 0]], -1)
                     e = scen.exploration(k_outer) if phase == 0 else 0.0
                     u = adm.outer_step(y, torch.full((1, 3), e, dtype=torch.float64))
                     for name, v in (("u", u[0]), ("y", y[0]), ("s", s[0].clone()), ("phase", phase),
@@ -195,7 +214,13 @@ class DoubleLoop:
                         logs[name].append(v)
                 if writer is not None and k % cfg.output.tb_every == 0:
                     self._log_step(writer, k, diag, F_meas, u, x - x_r_k)
-                st = plant.step(tau, F_true)
+                if self.command is not None:
+                    sent, tau_plant, clipped = self.command(tau, qd)
+                    for name, v in (("tau_cmd", sent), ("qd", st.qd), ("rate_clipped", clipped)):
+                        command_log[name].append(v)
+                else:
+                    tau_plant = tau
+                st = plant.step(tau_plant, F_true)
                 self.controller.adapt(diag, dt)
                 s = scen.advance(s)
         if self.learned is None:  # no learn/apply phase configured: learn on what was collected
@@ -204,7 +229,11 @@ class DoubleLoop:
         wall = time.perf_counter() - t_start
         L = {k: torch.stack(v) for k, v in logs.items()}
         L.update({f"{k}_outer": (torch.stack(v) if k != "phase" else torch.tensor(v)) for k, v in outer.items()})
-        return DoubleLoopResult(L, self.learned, summarize_run(L, panda.q_min, panda.q_max),
+        metrics = summarize_run(L, panda.q_min, panda.q_max)
+        if self.command is not None:  # the command stream the robot's interface receives, judged per step
+            log = SimpleNamespace(**{k: torch.stack(v) for k, v in command_log.items()})
+            metrics["command"] = command_metrics(log, dt, self.command_limits)
+        return DoubleLoopResult(L, self.learned, metrics,
                                 {"loop_s": wall, "solve_s": t_solve, "sim_s": sch.total * dt, "steps": sch.total})
 
     def _log_step(self, writer, k: int, diag, F: torch.Tensor, u: torch.Tensor, dx: torch.Tensor) -> None:

@@ -11,7 +11,7 @@ command path (torque low-pass, rate limiter, clip, velocity guard, one-sample de
     f_m  = f + n_f
 
 with independent zero-mean Gaussian n_q, n_q̇, n_f of per-joint (per-axis) standard deviations.
-They come from the counter-based generator of :mod:`torch_hri.deploy.prng` (stream
+They come from the counter-based generator of :mod:`torch_hri.prng` (stream
 :data:`STREAM_SENSOR` of the seed): at the k-th sample since :meth:`JointSensor.reset` the module draws
 the standard normals of counters k·c … k·c + c − 1, c = numel(q) + numel(q̇) + numel(f), in that order
 (q's, then q̇'s, then f's, each in row-major order), and scales them by the standard deviations. The
@@ -36,7 +36,7 @@ from typing import List, Optional, Sequence, Tuple, Union
 import torch
 from torch import Tensor, nn
 
-from ..deploy.prng import counter_normal, stream_key
+from ..prng import counter_normal, stream_key
 from ..inner.limiter import (LIBFRANKA_MAX_TORQUE_RATE, JointVelocityGuard, TorqueRateLimiter, lowpass_gain,
                              torque_rate_metrics, velocity_limit_violations)
 from ..validation import check_batch_shape, per_joint

@@ -1,0 +1,94 @@
+# python -m eval.hri_demo --config configs/hri_demo_sensing.yaml --out DIR: the demo of configs/hri_demo.yaml
+# with realistic sensing and libfranka's command path on, and the inner gains derived from the model.
+# Every key is a field of torch_hri.hri.double_loop.HRIDemoConfig; override with --set key=value.
+seed: 0
+phases:            # Fig. 16: collect | learn | apply, in seconds (multiples of `segment`)
+  collect: 10.0
+  learn: 6.0
+  apply: 14.0
+  segment: 2.0     # one episode: new human target s1(0) and environment position s2(0)
+outer:             # per Cartesian axis, batched over x, y, z
+  h: 0.01          # outer sample time (Sec. 5: 10 ms); u is held over 10 inner steps
+  N: 4
+  discount_rate: 0.5   # beta [1/s], gamma = exp(-beta h) = 0.995 (docs/paper_notes.md §1.9); null -> gamma below
+  gamma: 0.3           # the paper's per-sample discount (myopic at 1 kHz), used only if discount_rate is null
+  method: indirect     # identify the window model by IV, then its DARE (robust to the sensor noise; vi, pi: Bellman regression)
+  tol: 1.0e-3
+  max_iter: 3000
+  norm: fro
+  P0: 0.01
+  subspace_rank: 8     # fit on the estimated consistent-window subspace (docs/paper_notes.md §1.10); null: raw windows
+  Q1: 100.0            # SI units: Q2/R ~ (100 N/m)^2 (the paper's 1, 0.3, 0.1 give no interaction)
+  Q2: 10000.0
+  R: 1.0
+  F1: -1.0
+  G1: 0.3
+  F2: -1.0
+  G2: 1.0
+  output: reference    # y = [xdot_r, x_r, s1] (admittance state) or `measured` (TCP from the encoders)
+  explore_scale: 1.0   # N, e_k = sum_{w=1..10} (scale/w) sin(k w)
+  s1_scale: 0.1
+  s2_scale: 0.05
+admittance:        # eq. 5: M_d xdd_r + C_d xd_r + u = F
+  mass: [5.0, 5.0, 5.0]
+  damping: [30.0, 30.0, 30.0]
+environment:       # unknown to the controller; M_e = 0 is the paper's eq. 7 environment
+  M_e: [0.0, 0.0, 0.0]
+  C_e: [10.0, 10.0, 10.0]
+  G_e: [100.0, 100.0, 100.0]
+human:             # unknown spring-damper toward the human's intended x_d = G1 s1
+  stiffness: 200.0
+  damping: 20.0
+  noise_std: 0.1      # N, white noise on the measured force: the order of a wrist F/T sensor's noise
+  max_force: 40.0
+inner:             # ABLF + per-joint RBFNN (eq. 46), eq. 39 bounds inside the joint limits
+  k_i: null         # derived from the model and the command path's lag (torch_hri.inner.defaults); 50 diverges here
+  K2: null
+  bound_margin: 0.05
+  pinv: damped
+  eps: 1.0e-3
+  nn_variance: 1.5
+  nn_gamma: 200.0
+  nn_sigma: 0.02
+  nn_leakage: e
+  nn_scale: [0.3, 0.5, 0.5, 3.0]
+  feedforward: nominal   # adds M̂(q) q̈_r from the nominal model (as libfranka exposes it; not eq. 46; `none` = pure eq. 46; see docs/hri_demo.md)
+ik:
+  kp: 900.0
+  kd: 60.0
+  posture_gain: 25.0
+  posture_damping: 10.0
+  damping: 1.0e-3
+plant:             # the controller's model is the nominal Panda; the plant is perturbed
+  perturb: true
+  seed: 0
+  mass_scale: [0.8, 1.2]
+  extra_damping: [0.0, 0.5]
+  frictionloss: [0.0, 0.3]
+sensing:           # the controller's sensors and command path (docs/sensing.md); off: exact q, qd and an ideal actuator
+  enabled: true
+  seed: 0
+  q_resolution: 1.0e-5     # rad, encoder step
+  q_noise_std: 5.0e-6      # rad
+  dq_source: measured      # the robot's velocity estimate + noise (or `difference`)
+  dq_noise_std: 1.0e-3     # rad/s
+  dq_cutoff_hz: null
+  f_noise_std: 0.0         # N; the demo's force-sensor noise is human.noise_std
+  command_delay: true      # the torque of sample k acts from k+1
+  rate_limiter: true       # libfranka limitRate, 1000 N m/s
+  max_torque_rate: 1000.0
+  torque_cutoff_hz: 100.0  # libfranka's command low-pass
+  torque_limit: null       # null: the Panda's
+  velocity_limit: null     # null: the Panda's
+  velocity_guard: true
+  velocity_guard_ratio: 0.9
+  velocity_guard_damping: 20.0
+output:
+  tensorboard: true
+  plots: true
+  progress: true
+  tb_every: 20
+  log_every: 10
+  render_fps: 25
+  render_width: 480
+  render_height: 360
