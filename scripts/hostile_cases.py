@@ -77,6 +77,9 @@ def cases(tmp: Path):
     yield "config file that is not valid YAML", "error naming the file", err[:110], rc == 1 and "bad.yaml" in err
     rc, err = cli(["opfb", "train", "--config", "missing.yaml", "--out", "c5"], tmp)
     yield "config file that does not exist", "error naming the file", err, rc == 1 and "missing.yaml" in err
+    rc, err = cli(["export", "--out", "x1", "--set", "sensing.enabled=true", "--set", "sensing.torque_limit=[87, 87]"], tmp)
+    yield ("`export --set sensing.torque_limit=[87, 87]` (2 values for 7 joints)", "error naming the key, no file",
+           err, rc == 1 and "sensing.torque_limit" in err and not (tmp / "x1").exists())
     # --- unreliable results ------------------------------------------------------------------
     rc, _ = cli(["opfb", "train", "--out", "n1", "--set", "noise_std=1e-5", *FAST_OPFB], tmp)
     res = json.loads((tmp / "n1" / "result.json").read_text()) if (tmp / "n1" / "result.json").exists() else {}

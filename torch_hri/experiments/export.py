@@ -222,6 +222,8 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
             args.config = "configs/hri_demo.yaml"
         cfg = config_from_args(HRIDemoConfig, args)
         validate_config(cfg)
+    if args.checkpoint is None:
+        cfg.sensing.build(7, 3, 1e-3)  # per-joint sensing lists of the wrong length: an error before any file
     out = prepare_run_dir(args.out, args.overwrite, extra_records=EXPORT_FILES + (AOTI_FILE,))
     meta = export_dir(out, cfg, args.checkpoint, args.dtype, args.verify_steps, args.aoti)
     c = meta["checks"]
