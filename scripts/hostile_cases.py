@@ -80,6 +80,10 @@ def cases(tmp: Path):
     rc, err = cli(["export", "--out", "x1", "--set", "sensing.enabled=true", "--set", "sensing.torque_limit=[87, 87]"], tmp)
     yield ("`export --set sensing.torque_limit=[87, 87]` (2 values for 7 joints)", "error naming the key, no file",
            err, rc == 1 and "sensing.torque_limit" in err and not (tmp / "x1").exists())
+    rc, err = cli(["export", "--out", "x2", "--set", "sensing.enabled=true",
+                   "--set", "sensing.velocity_guard_damping=[1, 2]"], tmp)
+    yield ("`export --set sensing.velocity_guard_damping=[1, 2]`", "error naming the key, no file",
+           err, rc == 1 and "sensing.velocity_guard_damping" in err and not (tmp / "x2").exists())
     # --- unreliable results ------------------------------------------------------------------
     rc, _ = cli(["opfb", "train", "--out", "n1", "--set", "noise_std=1e-5", *FAST_OPFB], tmp)
     res = json.loads((tmp / "n1" / "result.json").read_text()) if (tmp / "n1" / "result.json").exists() else {}

@@ -427,3 +427,20 @@ def test_export_cli_writes_replayable_modules_and_check_rejects_a_tampered_csv(t
         export_cli.main(argv)
     with pytest.raises(ValueError, match="not a trajectory.csv"):
         export_cli.main(["--out", str(out), "--check", str(out / "meta.json")])
+
+
+def test_deployed_double_loop_reset_restarts_the_sensor_and_the_command_path(panda):
+    """reset() returns every state to t = 0, the sensor's noise stream and the delay line included."""
+    from torch_hri.sim.sensing import SensingSection
+
+    class Limits:
+        torque_limit, velocity_limit = panda.torque_limit, panda.velocity_limit
+
+    sensor, path = SensingSection(enabled=True, q_noise_std=1e-4).build(7, 3, 1e-3, model=Limits(), dtype=D)
+    dl = DeployedDoubleLoop(_small_cfg(), panda=PandaModule(panda), sensor=sensor, command=path)
+    inputs = _loop_inputs(panda, 5)
+    with torch.no_grad():
+        first = torch.cat([dl(*x) for x in inputs])
+        dl.reset()
+        again = torch.cat([dl(*x) for x in inputs])
+    torch.testing.assert_close(again, first, rtol=0, atol=0)

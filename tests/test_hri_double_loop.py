@@ -209,10 +209,11 @@ def test_demo_with_sensing_on(demo, tmp_path, capsys):
     cmd = res["sensing"]["command"]
     assert len(cmd["max_torque_rate"]) == 7 and 0 < cmd["p99_torque_rate"] < 1000
     assert cmd["velocity_limit_violations"] == 0
-    # the held u steps every h (and the episode starts) can put torque steps above 1000 N m/s into the
-    # pre-limiter command: counted, and what the low-pass leaves of them is clipped (docs/sensing.md)
-    over = max(cmd["max_torque_rate"]) > 1000.0
-    assert (cmd["torque_rate_violations"] > 0) == over and 0 <= cmd["rate_limiter_active_fraction"] < 0.01
+    # the held u steps every h (and the episode starts) put torque steps above 1000 N m/s into the
+    # pre-limiter command; what the motors get never changes faster than libfranka's 1000 N m/s
+    assert max(cmd["max_torque_rate"]) > 1000.0 and cmd["torque_rate_violations"] > 0
+    assert max(cmd["max_applied_torque_rate"]) <= 1000.0 * (1 + 1e-9)
+    assert 0 < cmd["rate_limiter_active_fraction"] < 0.01
     assert demo[1]["sensing"] == {"enabled": False}
     assert run_cli(hri_demo.main, ["--out", str(tmp_path / "bad"), "--set", "sensing.dq_source=encoder"]) == 1
     assert "sensing.dq_source" in capsys.readouterr().err and not (tmp_path / "bad").exists()

@@ -144,7 +144,7 @@ def test_sensor_quantisation_and_noise_statistics():
     assert float(e[:, 0].std()) == pytest.approx(0.01, rel=0.08) and float(e[:, 1].std()) == pytest.approx(0.02, rel=0.08)
     assert float(e[:, 2].abs().max()) == 0.0 and abs(float(e[:, 0].mean())) < 0.01 * 4 / math.sqrt(B)
     assert float(fm.std()) == pytest.approx(0.5, rel=0.05)
-    # reproducible: a reset re-seeds; another seed differs; float32 sees the same sequence
+    # reproducible: a reset restarts the stream; another seed differs; float32 sees the same sequence
     s.reset([B])
     again = s(q, qd, f)
     assert torch.equal(again[1], dqm) and torch.equal(again[2], fm)
@@ -261,3 +261,17 @@ def test_sensor_noise_is_the_counter_stream_and_exports():
         for i, (x, r) in enumerate(zip(seq, ref)):
             for j, (a, b) in enumerate(zip(mod(*x), r)):
                 torch.testing.assert_close(a, b, rtol=0, atol=1e-13, msg=f"{name} step {i} output {j}")
+
+
+def test_state_of_another_batch_shape():
+    """Unprimed, a state sized for another batch stands aside (the where discards it); primed, it is an error."""
+    lim = TorqueRateLimiter(2, 1000.0, 10.0)
+    lim.reset([4])
+    out, clipped = lim(torch.full((3, 2), 20.0, dtype=torch.float64))
+    assert out.shape == (3, 2) and float(out.max()) == 10.0 and not bool(clipped.any())
+    with pytest.raises(ValueError, match="TorqueRateLimiter: input of shape"):
+        lim(torch.zeros(2, dtype=torch.float64))
+    s = JointSensor(2, 3, dq_source="difference")
+    s.reset([4])
+    qm, dqm, _ = s(torch.zeros(2, dtype=torch.float64), torch.ones(2, dtype=torch.float64), torch.zeros(3, dtype=torch.float64))
+    assert dqm.shape == (2,) and torch.equal(dqm, torch.ones(2, dtype=torch.float64))

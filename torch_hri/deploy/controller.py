@@ -309,17 +309,22 @@ class DeployedDoubleLoop(nn.Module):
 
     @torch.jit.unused
     def reset(self) -> None:
-        """Every state back to t = 0: windows, admittance, IK, network weights Ŵ ← the initial ones (eager
-        only: a deployed program starts from a freshly loaded module)."""
+        """Every state back to t = 0: windows, admittance, IK, network weights Ŵ ← the initial ones, the sensor's
+        noise stream and last sample, the command path's limiter and delay line (eager only: a deployed program
+        starts from a freshly loaded module)."""
         self.outer.reset()
         self.ik.reset()
         snap = self._commit.snapshot()
         self.controller.reset([1])
+        for part in (self.sensor, self.command):
+            if part is not None:
+                part.reset([1])
         self._compensators.W = self.W0.clone()
         self._commit.commit(snap)
 
     def forward(self, q: Tensor, qd: Tensor, F: Tensor, t: Tensor) -> Tensor:
-        """τ (1, 7) for measured q, q̇ (1, 7), the measured TCP force F (1, 3) and the time t () [s]."""
+        """τ (1, 7) for q, q̇ (1, 7), the measured TCP force F (1, 3) and the time t () [s]. Without a sensor q, q̇
+        are the measured ones; with one (``sensor=``) they are the true ones, which it measures."""
         if torch.jit.is_scripting():
             return self.step(q, qd, F, t)
         else:

@@ -223,7 +223,9 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         cfg = config_from_args(HRIDemoConfig, args)
         validate_config(cfg)
     if args.checkpoint is None:
-        cfg.sensing.build(7, 3, 1e-3)  # per-joint sensing lists of the wrong length: an error before any file
+        # per-joint sensing lists of the wrong length: an error before any file (with the Panda's limits, so
+        # the pieces they switch on, e.g. the velocity guard's damping, are built and checked too)
+        cfg.sensing.build(7, 3, 1e-3, model=Panda(build_chain=False))
     out = prepare_run_dir(args.out, args.overwrite, extra_records=EXPORT_FILES + (AOTI_FILE,))
     meta = export_dir(out, cfg, args.checkpoint, args.dtype, args.verify_steps, args.aoti)
     c = meta["checks"]

@@ -101,7 +101,9 @@ def build_result(res: DoubleLoopResult, cfg: HRIDemoConfig, wall_s: float) -> di
                    "torch_hri.hri.double_loop.true_outer_model",
         "min_margin_rad": "min over samples and joints of min(z1 + k_a, k_b - z1), eq. 39 bounds",
         "joint_error": "z1 = q - q_r (rad); tcp_tracking_error: |x - x_r| (m)",
-        "sensing.command": COMMAND_METRIC_DEFINITIONS,
+        "sensing.command": {**COMMAND_METRIC_DEFINITIONS,
+                            "max_applied_torque_rate": "per joint max over samples of |tau_k - tau_(k-1)| / dt of "
+                                                       "the torque applied to the plant, after the command path (N m/s)"},
     }
     out["config"] = to_dict(cfg)
     return out

@@ -141,7 +141,7 @@ class DoubleLoop:
         episodes = EpisodeRecorder()
         logs = {k: [] for k in _LOG_KEYS}
         outer = {k: [] for k in ("u", "y", "s", "cost", "phase")}
-        command_log = {k: [] for k in ("tau_cmd", "qd", "rate_clipped")}  # every step, with sensing on
+        command_log = {k: [] for k in ("tau_cmd", "qd", "rate_clipped", "tau_applied")}  # every step, sensing on
         k_outer, t_solve = 0, 0.0
         lo, hi = self.barrier.lower, self.barrier.upper
         it = range(sch.total)
@@ -207,7 +207,7 @@ class DoubleLoop:
                     for name, v in (("t", torch.tensor(k * dt)), ("phase", torch.tensor(phase)), ("F", F_meas[0]),
                                     ("u", u[0]), ("x", x[0]), ("xd", xd[0]), ("x_r", x_r_k[0]),
                                     ("xd_r", xd_r_k[0]), ("x_d", o.G1 * s[0, :, 0]),
-                                    ("x_e", o.G2 * s[0, :, 1]), ("q", q[0]), ("q_r", q_r[0]), ("z1", diag.z1[0]),
+                                    ("x_e", o.G2 * s[0, :, 1]), ("q", st.q[0]), ("q_r", q_r[0]), ("z1", diag.z1[0]),
                                     ("k_a", ka[0]), ("k_b", kb[0]), ("tau", tau[0]), ("margin", diag.margin[0]),
                                     ("w_norm", self.compensator.weight_norm().reshape(-1)[0]),
                                     ("nn_out", diag.nn_out[0]), ("saturated", (tau_cmd != tau)[0])):
@@ -216,7 +216,7 @@ class DoubleLoop:
                     self._log_step(writer, k, diag, F_meas, u, x - x_r_k)
                 if self.command is not None:
                     sent, tau_plant, clipped = self.command(tau, qd)
-                    for name, v in (("tau_cmd", sent), ("qd", st.qd), ("rate_clipped", clipped)):
+                    for name, v in (("tau_cmd", sent), ("qd", st.qd), ("rate_clipped", clipped), ("tau_applied", tau_plant)):
                         command_log[name].append(v)
                 else:
                     tau_plant = tau
@@ -233,6 +233,9 @@ class DoubleLoop:
         if self.command is not None:  # the command stream the robot's interface receives, judged per step
             log = SimpleNamespace(**{k: torch.stack(v) for k, v in command_log.items()})
             metrics["command"] = command_metrics(log, dt, self.command_limits)
+            # what the motors got: the limiter's promise, |Δτ| ≤ ρ dt (the first sample has no predecessor)
+            metrics["command"]["max_applied_torque_rate"] = (
+                (log.tau_applied[1:] - log.tau_applied[:-1]).abs().reshape(-1, panda.n_dof).amax(0) / dt).tolist()
         return DoubleLoopResult(L, self.learned, metrics,
                                 {"loop_s": wall, "solve_s": t_solve, "sim_s": sch.total * dt, "steps": sch.total})
 

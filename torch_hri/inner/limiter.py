@@ -33,6 +33,7 @@ from torch import Tensor, nn
 from ..validation import check_batch_shape, per_joint
 
 __all__ = [
+    "state_like",
     "TorqueRateLimiter",
     "JointVelocityGuard",
     "lowpass_gain",
@@ -54,6 +55,23 @@ def lowpass_gain(dt: float, cutoff_hz: float) -> float:
     if not (dt > 0 and cutoff_hz > 0):
         raise ValueError(f"lowpass: dt and cutoff_hz must be > 0, got {dt}, {cutoff_hz}")
     return dt / (dt + 1.0 / (2.0 * math.pi * cutoff_hz))
+
+
+def state_like(state: Tensor, x: Tensor, primed: Tensor, name: str) -> Tensor:
+    """The stored previous sample ``state`` in x's dtype, for a branch-free update ``where(primed, f(state), x)``.
+
+    Both branches are computed, so the state must have x's shape: when it does not (the module was built or
+    reset for another batch shape and has no sample yet) zeros of x's shape stand in, which the ``where``
+    discards. A primed state of another shape is a caller error (eager: ValueError naming ``name``; call
+    ``reset(batch_shape)`` when the batch changes).
+    """
+    if state.shape == x.shape:
+        return state.to(x.dtype)
+    if not torch.jit.is_scripting():
+        if not torch.compiler.is_compiling() and bool(primed):
+            raise ValueError(f"{name}: input of shape {tuple(x.shape)} but the state from the previous sample has "
+                             f"shape {tuple(state.shape)}; call reset(batch_shape) when the batch changes")
+    return torch.zeros_like(x)
 
 
 class TorqueRateLimiter(nn.Module):
@@ -96,9 +114,8 @@ class TorqueRateLimiter(nn.Module):
     def forward(self, tau: Tensor) -> Tuple[Tensor, Tensor]:
         """(τ sent: (*B, n), rate-clipped mask: (*B, n) bool) for the command τ: (*B, n)."""
         lim = self.torque_limit.to(tau.dtype)
-        # branch-free on ``primed`` (torch.export traces no data-dependent branch); unprimed, ``last``
-        # may still have the pre-reset shape, which broadcasts and is discarded by the where
-        last = self.last.to(tau.dtype)
+        # branch-free on ``primed``: torch.export traces no data-dependent branch
+        last = state_like(self.last, tau, self.primed, "TorqueRateLimiter")
         x = last + self.gain * (tau - last) if self.gain < 1.0 else tau
         step = (self.max_rate * self.dt).to(tau.dtype)
         d = x - last

@@ -38,7 +38,7 @@ from torch import Tensor, nn
 
 from ..prng import counter_normal, stream_key
 from ..inner.limiter import (LIBFRANKA_MAX_TORQUE_RATE, JointVelocityGuard, TorqueRateLimiter, lowpass_gain,
-                             torque_rate_metrics, velocity_limit_violations)
+                             state_like, torque_rate_metrics, velocity_limit_violations)
 from ..validation import check_batch_shape, per_joint
 
 __all__ = ["JointSensor", "STREAM_SENSOR", "SensingSection", "CommandPath", "DQ_SOURCES", "resolve_per_joint", "command_path",
@@ -117,11 +117,12 @@ class JointSensor(nn.Module):
         q_m = self.quantise(q + zq.to(q.dtype) * self.q_noise_std.to(q.dtype))
         if self.dq_difference:
             # no previous sample yet: the first reading is the true velocity
-            dq = torch.where(self.primed, (q_m - self.last_q.to(q_m.dtype)) / self.dt, qd)
+            last_q = state_like(self.last_q, q_m, self.primed, "JointSensor")
+            dq = torch.where(self.primed, (q_m - last_q) / self.dt, qd)
         else:
             dq = qd + zd.to(qd.dtype) * self.dq_noise_std.to(qd.dtype)
         if self.dq_gain < 1.0:
-            last = self.last_dq.to(dq.dtype)
+            last = state_like(self.last_dq, dq, self.primed, "JointSensor")
             dq = torch.where(self.primed, last + self.dq_gain * (dq - last), dq)
         f_m = f + zf.to(f.dtype) * self.f_noise_std.to(f.dtype)
         self.last_q = q_m.detach()
@@ -177,7 +178,7 @@ class CommandPath(nn.Module):
         else:
             out, clipped = tau, torch.zeros(tau.shape, dtype=torch.bool, device=tau.device)
         if self.delay:
-            applied = torch.where(self.primed, self.held.to(out.dtype), out)
+            applied = torch.where(self.primed, state_like(self.held, out, self.primed, "CommandPath"), out)
             self.held = out.detach()
             self.primed = torch.ones((), dtype=torch.bool, device=tau.device)
         else:
@@ -226,7 +227,7 @@ class SensingSection:
     """
 
     enabled: bool = True  # false: exact q, q̇, f and an ideal actuator (the earlier setting)
-    seed: int = 0  # noise generator seed, re-applied at every rollout start
+    seed: int = 0  # noise generator seed (mod 2^32); every rollout starts its stream from the beginning
     q_resolution: PerJoint = 1e-5  # encoder step Δ [rad]; 0 = no quantisation
     q_noise_std: PerJoint = 5e-6  # [rad]
     dq_source: str = "measured"  # "measured" (robot's estimate + noise) or "difference" (client-side)
