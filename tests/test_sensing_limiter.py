@@ -275,3 +275,29 @@ def test_state_of_another_batch_shape():
     s.reset([4])
     qm, dqm, _ = s(torch.zeros(2, dtype=torch.float64), torch.ones(2, dtype=torch.float64), torch.zeros(3, dtype=torch.float64))
     assert dqm.shape == (2,) and torch.equal(dqm, torch.ones(2, dtype=torch.float64))
+
+
+def test_eager_block_draws_equal_the_per_sample_draws():
+    """Eager calls serve the noise from blocks of samples (the generator is stateless): across block
+    boundaries, after a reset and for a new batch shape they give the bits of the scripted per-sample draw."""
+    import copy
+
+    from torch_hri.prng import counter_normal, stream_key
+    from torch_hri.sim import sensing
+
+    B, n, m = 100, 7, 3
+    c = 2 * B * n + B * m
+    assert sensing._BLOCK_ENTRIES // c < 25  # the run below crosses block boundaries
+    eager = JointSensor(n, m, q_noise_std=1e-3, dq_noise_std=1e-2, f_noise_std=0.1, seed=4)
+    scripted = torch.jit.script(copy.deepcopy(eager))
+    g = torch.Generator().manual_seed(3)
+    for shape in ([B], [B], [2]):
+        eager.reset(shape)
+        scripted.reset(shape)
+        for k in range(25):
+            x = tuple(torch.randn(shape + [d], generator=g, dtype=torch.float64) for d in (n, n, m))
+            a, b = eager(*x), scripted(*x)
+            assert all(torch.equal(u, v) for u, v in zip(a, b)), (shape, k)
+    key, c2 = stream_key(4, sensing.STREAM_SENSOR), 2 * 2 * n + 2 * m
+    z = counter_normal(key, 24 * c2 + torch.arange(c2))
+    torch.testing.assert_close(a[2] - x[2], z[2 * 2 * n:].reshape(2, m) * 0.1, rtol=0, atol=1e-15)

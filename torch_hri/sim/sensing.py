@@ -53,8 +53,18 @@ PerJoint = Union[float, List[float], None]
 STREAM_SENSOR = 3
 
 
+#: eager runs draw the normals of up to this many samples at once (never more than _BLOCK_ENTRIES numbers)
+_BLOCK_STEPS = 1000
+_BLOCK_ENTRIES = 1 << 14
+
+
 class JointSensor(nn.Module):
     """Measured (q, q̇, f) from the true ones (module docstring).
+
+    Eager calls draw the normals of the next :data:`_BLOCK_STEPS` samples at once and serve them from a
+    cache: the generator is stateless, so the block holds exactly the numbers the per-sample draw gives
+    (elementwise ops on a longer counter; tested bitwise), at a fraction of the per-op cost of a 1 kHz
+    loop. Scripted and exported modules draw per sample (the cache is not part of the module's state).
 
     Args:
         n_dof: n joints; force_dim: m, the size of f.
@@ -97,13 +107,36 @@ class JointSensor(nn.Module):
         self.register_buffer("last_dq", torch.zeros(n_dof, dtype=dtype))
         self.register_buffer("primed", torch.zeros((), dtype=torch.bool))
 
+    __jit_ignored_attributes__ = ["_block"]
+
     def _normals(self, q: Tensor, qd: Tensor, f: Tensor) -> Tuple[Tensor, Tensor, Tensor]:
         """The standard normals of this sample for q, q̇, f (module docstring), in their shapes, float64."""
         nq, nd, nf = q.numel(), qd.numel(), f.numel()
         c = nq + nd + nf
-        counter = self.count.to(q.device) * c + torch.arange(c, dtype=torch.int64, device=q.device)
-        z = counter_normal(self.key, counter)
+        if not torch.jit.is_scripting() and not torch.compiler.is_compiling():
+            z = self._cached_normals(c, q.device)
+        else:
+            counter = self.count.to(q.device) * c + torch.arange(c, dtype=torch.int64, device=q.device)
+            z = counter_normal(self.key, counter)
         return z[:nq].reshape(q.shape), z[nq:nq + nd].reshape(qd.shape), z[nq + nd:].reshape(f.shape)
+
+    @torch.jit.unused
+    def _cached_normals(self, c: int, device: torch.device) -> Tensor:
+        """Eager: the c normals of sample ``count`` from the block cache (class docstring), float64 (c,)."""
+        k = int(self.count)
+        block = self.__dict__.get("_block")  # (first sample, c, device, normals (steps, c))
+        if block is None or block[1] != c or block[2] != device or not block[0] <= k < block[0] + block[3].shape[0]:
+            steps = max(1, min(_BLOCK_STEPS, _BLOCK_ENTRIES // c))
+            counter = k * c + torch.arange(steps * c, dtype=torch.int64, device=device)
+            block = (k, c, device, counter_normal(self.key, counter).reshape(steps, c))
+            self.__dict__["_block"] = block
+        return block[3][k - block[0]]
+
+    def __getstate__(self):  # copies and pickles leave the cache behind (it is recomputed on demand)
+        state = super().__getstate__() if hasattr(super(), "__getstate__") else self.__dict__.copy()
+        state = dict(state)
+        state.pop("_block", None)
+        return state
 
     def quantise(self, q: Tensor) -> Tensor:
         """Δ · round(q / Δ) per joint (joints with Δ = 0 pass through): (*B, n)."""
