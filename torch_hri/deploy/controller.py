@@ -250,8 +250,9 @@ class DeployedDoubleLoop(nn.Module):
         dt: the inner-loop step [s] (the plant's timestep).
         explore_scale: the exploration e_k = Σ_{ω=1}^{10} (scale/ω) sin(k_o ω) added to u at outer sample
             k_o (the collect phase's); 0 (default) is the apply phase.
-        sensor: optional measurement model applied to (q, q̇, F) first, ``sensor(q, qd, f) -> (q_m, qd_m, f_m)``
-            (:class:`~torch_hri.sim.sensing.JointSensor`); None: the inputs are used as measured.
+        sensor: optional measurement model applied to (q, q̇, F) first, ``sensor(q, qd, f, k) -> (q_m, qd_m,
+            f_m)`` with k the step index (:class:`~torch_hri.sim.sensing.JointSensor`); None: the inputs are
+            used as measured.
         command: optional command path applied to the saturated torque last, ``command(tau, qd_m) -> (sent,
             applied, rate_clipped)`` (:class:`~torch_hri.sim.sensing.CommandPath`: velocity guard, torque-rate
             limiter, delay); the module returns ``applied``. None: the saturated torque.
@@ -332,10 +333,12 @@ class DeployedDoubleLoop(nn.Module):
 
     def step(self, q: Tensor, qd: Tensor, F: Tensor, t: Tensor) -> Tensor:
         """One inner step (module docstring); the state is rebound or updated in place."""
+        k = torch.round(t.to(torch.float64) / self.dt).to(torch.int64)
         sensor = self.sensor
         if sensor is not None:
-            q, qd, F = sensor(q, qd, F)
-        k = torch.round(t.to(torch.float64) / self.dt).to(torch.int64)
+            # the sample index comes from the input t: a counter advanced from its own buffer alone would be
+            # folded into a constant by AOTInductor (docs/deploy.md)
+            q, qd, F = sensor(q, qd, F, k)
         outer = torch.remainder(k, self.n_hold) == 0
         new_episode = torch.logical_and(torch.remainder(k, self.n_segment) == 0, k > 0)
         s = self.exo(k).to(q.dtype)

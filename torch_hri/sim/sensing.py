@@ -109,21 +109,20 @@ class JointSensor(nn.Module):
 
     __jit_ignored_attributes__ = ["_block"]
 
-    def _normals(self, q: Tensor, qd: Tensor, f: Tensor) -> Tuple[Tensor, Tensor, Tensor]:
-        """The standard normals of this sample for q, q̇, f (module docstring), in their shapes, float64."""
+    def _normals(self, q: Tensor, qd: Tensor, f: Tensor, k: Tensor) -> Tuple[Tensor, Tensor, Tensor]:
+        """The standard normals of sample k (int64 ()) for q, q̇, f (module docstring), in their shapes, float64."""
         nq, nd, nf = q.numel(), qd.numel(), f.numel()
         c = nq + nd + nf
         if not torch.jit.is_scripting() and not torch.compiler.is_compiling():
-            z = self._cached_normals(c, q.device)
+            z = self._cached_normals(int(k), c, q.device)
         else:
-            counter = self.count.to(q.device) * c + torch.arange(c, dtype=torch.int64, device=q.device)
+            counter = k.to(q.device) * c + torch.arange(c, dtype=torch.int64, device=q.device)
             z = counter_normal(self.key, counter)
         return z[:nq].reshape(q.shape), z[nq:nq + nd].reshape(qd.shape), z[nq + nd:].reshape(f.shape)
 
     @torch.jit.unused
-    def _cached_normals(self, c: int, device: torch.device) -> Tensor:
-        """Eager: the c normals of sample ``count`` from the block cache (class docstring), float64 (c,)."""
-        k = int(self.count)
+    def _cached_normals(self, k: int, c: int, device: torch.device) -> Tensor:
+        """Eager: the c normals of sample k from the block cache (class docstring), float64 (c,)."""
         block = self.__dict__.get("_block")  # (first sample, c, device, normals (steps, c))
         if block is None or block[1] != c or block[2] != device or not block[0] <= k < block[0] + block[3].shape[0]:
             steps = max(1, min(_BLOCK_STEPS, _BLOCK_ENTRIES // c))
@@ -144,9 +143,16 @@ class JointSensor(nn.Module):
         safe = torch.where(res > 0, res, torch.ones_like(res))
         return torch.where(res > 0, torch.round(q / safe) * safe, q)
 
-    def forward(self, q: Tensor, qd: Tensor, f: Tensor) -> Tuple[Tensor, Tensor, Tensor]:
-        """(q_m: (*B, n), q̇_m: (*B, n), f_m: (*B, m)) for the true q, q̇, f."""
-        zq, zd, zf = self._normals(q, qd, f)
+    def forward(self, q: Tensor, qd: Tensor, f: Tensor, step: Optional[Tensor] = None) -> Tuple[Tensor, Tensor, Tensor]:
+        """(q_m: (*B, n), q̇_m: (*B, n), f_m: (*B, m)) for the true q, q̇, f.
+
+        ``step``: the sample index k (int64 ()) to draw for; None: the module's own counter (samples since
+        :meth:`reset`). A compiled program should pass it from an input (the deployed loop passes
+        k = round(t / dt)): AOTInductor treats buffers as constants and folds what depends on them alone,
+        so a self-advancing counter would freeze there.
+        """
+        k = self.count if step is None else step.to(torch.int64)
+        zq, zd, zf = self._normals(q, qd, f, k)
         q_m = self.quantise(q + zq.to(q.dtype) * self.q_noise_std.to(q.dtype))
         if self.dq_difference:
             # no previous sample yet: the first reading is the true velocity
@@ -161,7 +167,7 @@ class JointSensor(nn.Module):
         self.last_q = q_m.detach()
         self.last_dq = dq.detach()
         self.primed = torch.ones((), dtype=torch.bool, device=q.device)
-        self.count = self.count + 1
+        self.count = k + 1
         return q_m, dq, f_m
 
     @torch.jit.export
