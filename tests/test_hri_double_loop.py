@@ -217,3 +217,14 @@ def test_demo_with_sensing_on(demo, tmp_path, capsys):
     assert demo[1]["sensing"] == {"enabled": False}
     assert run_cli(hri_demo.main, ["--out", str(tmp_path / "bad"), "--set", "sensing.dq_source=encoder"]) == 1
     assert "sensing.dq_source" in capsys.readouterr().err and not (tmp_path / "bad").exists()
+
+
+def test_sensing_config_is_the_default_demo_with_sensing_on():
+    """configs/hri_demo_sensing.yaml repeats configs/hri_demo.yaml: it may differ only in the switch and the
+    (derived) inner gains, so the two cannot drift apart."""
+    from torch_hri.config import apply_overrides, load_config
+    from torch_hri.resources import config_path
+
+    sensing = load_config(HRIDemoConfig, config_path("hri_demo_sensing.yaml"))
+    base = load_config(HRIDemoConfig, config_path("hri_demo.yaml"))
+    assert sensing == apply_overrides(base, ["sensing.enabled=true", "inner.k_i=null", "inner.K2=null"])

@@ -149,6 +149,12 @@ class DoubleLoop:
             from tqdm import tqdm
 
             it = tqdm(it, desc="double loop", unit="step", mininterval=1.0)
+
+        def tcp(q: torch.Tensor, qd: torch.Tensor):
+            """TCP position (from home) and linear velocity (B, 3) at joint state q, q̇."""
+            p, _, J6 = panda.fk_jacobian(q)
+            return p - p_home, (J6[..., :3, :] @ qd[..., None])[..., 0]
+
         t_start = time.perf_counter()
         with torch.no_grad():  # MuJoCo is not differentiable: no graph is needed in the closed loop
             for k in it:
@@ -166,9 +172,7 @@ class DoubleLoop:
                     s = scen.new_segment(k // sch.n_segment, sch.collect_segments) if phase == 0 else scen.new_segment()
                     adm.reset_history()
                 q, qd = st.q, st.qd
-                p, _, J6 = panda.fk_jacobian(q)
-                x = p - p_home
-                xd = (J6[..., :3, :] @ qd[..., None])[..., 0]
+                x, xd = tcp(q, qd)
                 xdd = (xd - xd_prev) / dt  # the previous step's TCP acceleration (MuJoCo: q̇⁺ = q̇ + dt q̈)
                 xd_prev = xd
                 F_true, F_meas = scen.forces(x, xd, xdd, s)
@@ -176,9 +180,7 @@ class DoubleLoop:
                 if self.sensor is not None:  # the controller's view; the world above acts on the true state
                     q, qd, F_meas = self.sensor(q, qd, F_meas)
                     if o.output == "measured":
-                        p_m, _, J6_m = panda.fk_jacobian(q)
-                        x_m = p_m - p_home
-                        xd_m = (J6_m[..., :3, :] @ qd[..., None])[..., 0]
+                        x_m, xd_m = tcp(q, qd)
                 if k % sch.n_hold == 0:  # outer sample: y_k, then u_k held for h (zero-order hold)
                     y = torch.stack([xd_r, x_r, s[..., 0]] if o.output == "reference" else [xd_m, x_m, s[..., 0]], -1)
                     e = scen.exploration(k_outer) if phase == 0 else 0.0

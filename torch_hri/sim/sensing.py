@@ -61,8 +61,8 @@ _BLOCK_ENTRIES = 1 << 14
 class JointSensor(nn.Module):
     """Measured (q, q̇, f) from the true ones (module docstring).
 
-    Eager calls draw the normals of the next :data:`_BLOCK_STEPS` samples at once and serve them from a
-    cache: the generator is stateless, so the block holds exactly the numbers the per-sample draw gives
+    Eager calls draw the normals of the next samples at once (at most :data:`_BLOCK_STEPS`, at most
+    :data:`_BLOCK_ENTRIES` numbers, a size that stays in cache) and serve them from there: the generator is stateless, so the block holds exactly the numbers the per-sample draw gives
     (elementwise ops on a longer counter; tested bitwise), at a fraction of the per-op cost of a 1 kHz
     loop. Scripted and exported modules draw per sample (the cache is not part of the module's state).
 
@@ -132,8 +132,7 @@ class JointSensor(nn.Module):
         return block[3][k - block[0]]
 
     def __getstate__(self):  # copies and pickles leave the cache behind (it is recomputed on demand)
-        state = super().__getstate__() if hasattr(super(), "__getstate__") else self.__dict__.copy()
-        state = dict(state)
+        state = self.__dict__.copy()
         state.pop("_block", None)
         return state
 
