@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 
 from torch_hri.inner.barrier import AsymmetricBarrier
-from torch_hri.baselines import GravityCompensated
+from torch_hri.inner.baselines import GravityCompensated
 from torch_hri.inner.controllers import ABLFController
 from torch_hri.inner.rbf import RBFCompensator
 from torch_hri.resources import asset_path

@@ -8,7 +8,7 @@ import pytest
 import torch
 from torch import Tensor, nn
 
-from torch_hri.baselines import GravityCompensated, NominalFeedforward, PDGravity, PIDGravity
+from torch_hri.inner.baselines import GravityCompensated, NominalFeedforward, PDGravity, PIDGravity
 from torch_hri.inner import (
     ABLFController,
     AdaptiveNNController,
@@ -19,7 +19,8 @@ from torch_hri.inner import (
     PDController,
     RBFCompensator,
 )
-from torch_hri.learning.controllers import NominalComputedTorque, PretrainedRBF
+from torch_hri.inner.computed_torque import NominalComputedTorque
+from torch_hri.learning.pretrained import PretrainedRBF
 from torch_hri.memo import memo_clear
 from torch_hri.robots.base import DynamicModel
 from torch_hri.robots.two_link import TwoLinkArm

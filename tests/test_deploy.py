@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from torch_hri.baselines import GravityCompensated, NominalFeedforward, PDGravity, PIDGravity
+from torch_hri.inner.baselines import GravityCompensated, NominalFeedforward, PDGravity, PIDGravity
 from torch_hri.deploy import DeployedDoubleLoop, ScenarioModule, counter_normal, counter_uniform, hash32, stream_key
 from torch_hri.deploy.plant import closed_loop, read_trajectory_csv, write_trajectory_csv
 from torch_hri.experiments import export as export_cli

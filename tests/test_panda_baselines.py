@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from torch_hri.baselines import FRANKA_D, FRANKA_K, PDGravity, PIDGravity
+from torch_hri.inner.baselines import FRANKA_D, FRANKA_K, PDGravity, PIDGravity
 from torch_hri.robots.panda import Panda
 from torch_hri.robots.perturb import PerturbationConfig
 from torch_hri.sim import MujocoPlant

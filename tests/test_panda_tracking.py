@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from torch_hri.experiments import panda_tracking as panda_tracking
+from torch_hri.experiments import arm_tracking, panda_tracking
 from torch_hri.cli import run_cli
 
 KEYS = {"average_error", "error_variance", "max_abs_error", "bounds_held", "joint_limit_violations",
@@ -66,10 +66,10 @@ def test_pytorch_kinematics_backend_closes_the_same_loop():
     logs = {}
     for backend in ("closed_form", "pytorch_kinematics"):
         panda = Panda(build_chain=False, kinematics=backend)
-        plant = panda_tracking.make_plant(cfg, kinematics=panda)
-        ref = panda_tracking.make_reference(panda, cfg.task, cfg.sim.t_final, plant.dt)
-        ctrls, barrier = panda_tracking.build_controllers(cfg, panda, ref, cfg.tuned, ["ablf_nn"])
-        logs[backend] = run_tracking(ctrls["ablf_nn"], plant, ref, panda_tracking.disturbance_fn(),
+        plant = arm_tracking.make_plant(cfg, kinematics=panda)
+        ref = arm_tracking.make_reference(panda, cfg.task, cfg.sim.t_final, plant.dt)
+        ctrls, barrier = arm_tracking.build_controllers(cfg, panda, ref, cfg.tuned, ["ablf_nn"])
+        logs[backend] = run_tracking(ctrls["ablf_nn"], plant, ref, arm_tracking.disturbance_fn(),
                                      bounds_fn=barrier.bounds)
         plant.close()
     a, b = logs["closed_form"], logs["pytorch_kinematics"]

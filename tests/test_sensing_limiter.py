@@ -9,7 +9,7 @@ from torch import nn
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from torch_hri.inner.limiter import (JointVelocityGuard, TorqueRateLimiter, high_frequency_rms, lowpass_gain,
+from torch_hri.sim.libfranka import (JointVelocityGuard, TorqueRateLimiter, high_frequency_rms, lowpass_gain,
                                      torque_rate_metrics, velocity_limit_violations)
 from torch_hri.sim.sensing import CommandPath, JointSensor, SensingSection, resolve_per_joint
 

@@ -94,7 +94,7 @@ def test_bad_inputs_are_one_line_errors_before_any_file(tmp_path):
 
 def test_shipped_ur5e_config_is_the_robot_agnostic_default():
     from torch_hri.config import load_config, to_dict
-    from torch_hri.experiments.panda_tracking import PER_JOINT_KEYS, PandaTrackingConfig, robot_agnostic_config
+    from torch_hri.experiments.arm_tracking import PER_JOINT_KEYS, PandaTrackingConfig, robot_agnostic_config
     from torch_hri.resources import config_path
 
     shipped = load_config(PandaTrackingConfig, config_path("ur5e_tracking.yaml"))
@@ -124,7 +124,7 @@ def test_reference_in_the_barrier_margin_is_refused():
     """The check itself, on a reference that stays inside the joint range but enters the margin."""
     import torch
 
-    from torch_hri.experiments.panda_tracking import _check_reference
+    from torch_hri.experiments.arm_tracking import _check_reference
     from torch_hri.robots.serial_arm import SerialArm
     from torch_hri.tasks.circle import JointReference
 
@@ -139,6 +139,6 @@ def test_reference_in_the_barrier_margin_is_refused():
 
 
 def robot_agnostic_config_for_test():
-    from torch_hri.experiments.panda_tracking import robot_agnostic_config
+    from torch_hri.experiments.arm_tracking import robot_agnostic_config
 
     return robot_agnostic_config()

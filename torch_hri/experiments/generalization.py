@@ -23,7 +23,7 @@ checkpoint file), so an interrupted comparison resumes where it stopped. A diver
 reported as ``"diverged": true`` instead of aborting.
 
 Writes DIR2/result.json ``{"controllers": {name: metrics}}`` with the Panda tracking benchmark's metrics
-(torch_hri.tasks.runner.tracking_metrics), ``average_error_first_second`` (mean |q − q_r| over the
+(torch_hri.sim.closed_loop.tracking_metrics), ``average_error_first_second`` (mean |q − q_r| over the
 first ``first_window_s`` seconds), ``effective_gain`` (Γ‖S(Z)‖² along the run: mean / max / final)
 for the adapting controllers, the fit's R² (train / validation / held-out) from the checkpoint, the
 ratio checks, PNGs and TensorBoard logs.
@@ -38,8 +38,8 @@ from typing import Optional, Sequence
 import torch
 import yaml
 
-from .panda_tracking import PDConfig
-from torch_hri.baselines import GravityCompensated, PDGravity
+from .arm_tracking import PDConfig
+from torch_hri.inner.baselines import GravityCompensated, PDGravity
 from torch_hri.cli import ArgumentParser
 from torch_hri.config import OutputSection, add_config_arguments, config_from_args, to_dict
 from torch_hri.inner import ABLFController, AsymmetricBarrier
@@ -48,7 +48,7 @@ from torch_hri.io import atomic_torch_save, atomic_write_json, atomic_write_text
 from torch_hri.learning import NominalComputedTorque, PlantConfig, load_checkpoint, load_compensator, make_disturbance, make_plant
 from torch_hri.robots.panda import Panda
 from torch_hri.sim.mujoco_plant import SimulationDiverged
-from torch_hri.tasks.runner import TrackingLog, run_tracking, tracking_metrics
+from torch_hri.sim.closed_loop import TrackingLog, run_tracking, tracking_metrics
 from torch_hri.tasks.sinusoid import SinusoidConfig, SinusoidTask
 
 CONTROLLERS = ("pd", "nominal_ct", "nominal_ct_frozen_nn", "ablf_no_nn", "ablf_frozen_nn", "ablf_nn_warm",

@@ -31,7 +31,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from .panda_tracking import PandaTrackingConfig, build_controllers, disturbance_fn, make_reference
+from .arm_tracking import PandaTrackingConfig, build_controllers, disturbance_fn, make_reference
 from torch_hri.cli import ArgumentParser
 from torch_hri.config import load_config
 from torch_hri.io import atomic_write_json

@@ -32,7 +32,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from .panda_tracking import PandaTrackingConfig, build_controllers, make_reference
+from .arm_tracking import PandaTrackingConfig, build_controllers, make_reference
 from torch_hri.cli import ArgumentParser
 from torch_hri.config import add_config_arguments, config_from_args, from_dict, to_dict
 from torch_hri.runs import add_output_arguments, prepare_run_dir, provenance

@@ -51,7 +51,7 @@ __all__ = ["EXPERIMENTS", "RandomSpec", "SweepConfig", "load_sweep", "sweep_poin
 #: sweepable commands: words -> (module under torch_hri.experiments, "module:ConfigClass" of its config)
 EXPERIMENTS: dict[str, tuple[str, str]] = {
     "demo": ("hri_demo", "torch_hri.hri.config:HRIDemoConfig"),
-    "panda tracking": ("panda_tracking", "torch_hri.experiments.panda_tracking:PandaTrackingConfig"),
+    "panda tracking": ("panda_tracking", "torch_hri.experiments.arm_tracking:PandaTrackingConfig"),
     "inner eval": ("inner_eval", "torch_hri.inner.config:InnerLoopConfig"),
     "inner train": ("inner_train", "torch_hri.experiments.inner_train:InnerTrainConfig"),
     "opfb train": ("opfb_train", "torch_hri.outer.config:OPFBConfig"),

@@ -35,7 +35,7 @@ from torch_hri.config import add_config_arguments, apply_overrides, config_from_
 from torch_hri.robots.serial_arm import SerialArm
 from torch_hri.runs import add_output_arguments
 
-from .panda_tracking import PandaTrackingConfig, robot_agnostic_config, run_experiment
+from .arm_tracking import PandaTrackingConfig, robot_agnostic_config, run_experiment
 
 __all__ = ["main"]
 

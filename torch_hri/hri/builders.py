@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from ..baselines import GravityCompensated, NominalFeedforward
+from ..inner.baselines import GravityCompensated, NominalFeedforward
 from ..inner import ABLFController, AsymmetricBarrier, RBFCompensator
 from ..inner.defaults import scaled_gamma
 from ..outer.bellman import greedy_gain

@@ -35,7 +35,7 @@ from typing import Callable, Optional
 
 import torch
 
-from ..baselines import NominalFeedforward
+from ..inner.baselines import NominalFeedforward
 from ..inner import TorqueSaturation
 from ..outer.bellman import greedy_gain
 from ..outer.metrics import recover_K

@@ -17,7 +17,7 @@ step is plain tensor code, so the same object runs eagerly, under ``torch.jit.tr
     controller.reset(batch_shape)  # per-robot state of shape (*batch_shape, ...): Ŵ ← Ŵ(0), ∫z1 ← 0
     controller.compensators()      # the RBF networks it applies (ŴᵀS(Z)), [] if none
 
-The sampled-data loops (``torch_hri.sim.rollout``, ``torch_hri.tasks.runner``, the double loop) call
+The sampled-data loops (``torch_hri.sim.rollout``, ``torch_hri.sim.closed_loop``, the double loop) call
 ``forward`` at t_k, hold τ over the step, then call ``adapt(diag, dt)``.
 
 Robot models are injected (``torch_hri.robots.base``: ``KinematicModel`` / ``DynamicModel``), and
@@ -61,9 +61,9 @@ class ControlDiag(NamedTuple):
         inside      (*B,)    bool, z1 strictly inside the barrier on every joint
         S           (*B, G, l)  basis S(Z) of the network, the input of ``adapt`` (eq. 48)
         model_terms (*B, n)  C α + G + M α̇ of the model-based law (eq. 44)
-        gravity     (*B, n)  Ĝ(q) added by :class:`~torch_hri.baselines.GravityCompensated`
-        feedforward (*B, n)  M̂(q) q̈_r added by :class:`~torch_hri.baselines.NominalFeedforward`
-        integral    (*B, n)  ∫z1 dt of :class:`~torch_hri.baselines.PIDGravity` (before this step's update)
+        gravity     (*B, n)  Ĝ(q) added by :class:`~torch_hri.inner.baselines.GravityCompensated`
+        feedforward (*B, n)  M̂(q) q̈_r added by :class:`~torch_hri.inner.baselines.NominalFeedforward`
+        integral    (*B, n)  ∫z1 dt of :class:`~torch_hri.inner.baselines.PIDGravity` (before this step's update)
     """
 
     z1: Tensor

@@ -3,10 +3,12 @@
 Modules: :mod:`.filters` (zero-phase Savitzky–Golay q̈ from logged q̇), :mod:`.dataset`
 (recording and validated dataset files), :mod:`.targets` (the eq. 47 and residual targets from
 logged data), :mod:`.fit` (batched ridge least squares with a validation split, R²),
-:mod:`.controllers` (nominal computed torque, warm-startable compensators, checkpoints).
+:mod:`.pretrained` (warm-startable compensators, checkpoints); the nominal computed-torque
+controller is :mod:`torch_hri.inner.computed_torque` (re-exported here).
 """
 
-from .controllers import (CHECKPOINT_FORMAT, NominalComputedTorque, PretrainedRBF, load_checkpoint, load_compensator,
+from ..inner.computed_torque import NominalComputedTorque  # re-exported: it lived here before
+from .pretrained import (CHECKPOINT_FORMAT, PretrainedRBF, load_checkpoint, load_compensator,
                           load_weights_into, save_checkpoint)
 from .dataset import PlantConfig, RecordConfig, RolloutDataset, make_disturbance, make_plant, record_rollouts
 from .filters import AccelerationFilterConfig, estimate_acceleration, savgol_coefficients, savgol_derivative

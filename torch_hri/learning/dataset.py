@@ -239,9 +239,9 @@ def record_rollouts(plant_cfg: PlantConfig, cfg: RecordConfig, progress: bool = 
 
     ``controller`` (any ``torch_hri.inner.ControlModule``) defaults to PD + nominal gravity with
     ``cfg.K, cfg.D``; the plant clips torques at the Panda's limits. Sampled-data loop as in
-    :func:`torch_hri.tasks.runner.run_tracking`, with one reference per robot.
+    :func:`torch_hri.sim.closed_loop.run_tracking`, with one reference per robot.
     """
-    from ..baselines import PDGravity
+    from ..inner.baselines import PDGravity
     from ..robots.panda import Panda
     from ..tasks.sinusoid import AMPLITUDE, SinusoidConfig, SinusoidTask
 

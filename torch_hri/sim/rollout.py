@@ -298,8 +298,8 @@ def summarize(res: RolloutResult) -> Dict[str, torch.Tensor]:
     mean_abs_z1_late`` (t ∈ [t_final/2, t_final]), ``peak_torque, nn_output_rms`` (B, n) and
     ``min_margin`` (B,) [rad], ``bounds_held`` (B,) bool, plus ``tau_rms`` (B, n) and
     ``nn_output_hf_rms`` (B, n): the RMS of the network torque's content above 5 Hz over the whole
-    run (:func:`torch_hri.inner.limiter.high_frequency_rms` on the recorded samples)."""
-    from ..inner.limiter import high_frequency_rms
+    run (:func:`torch_hri.sim.libfranka.high_frequency_rms` on the recorded samples)."""
+    from .libfranka import high_frequency_rms
 
     z1 = res.z1.detach()
     dt_rec = float(res.t[1] - res.t[0]) if res.t.shape[0] > 1 else res.dt

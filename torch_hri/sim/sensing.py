@@ -37,7 +37,7 @@ import torch
 from torch import Tensor, nn
 
 from ..prng import counter_normal, stream_key
-from ..inner.limiter import (LIBFRANKA_MAX_TORQUE_RATE, JointVelocityGuard, TorqueRateLimiter, lowpass_gain,
+from .libfranka import (LIBFRANKA_MAX_TORQUE_RATE, JointVelocityGuard, TorqueRateLimiter, lowpass_gain,
                              state_like, torque_rate_metrics, velocity_limit_violations)
 from ..validation import check_batch_shape, per_joint
 

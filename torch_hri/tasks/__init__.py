@@ -2,7 +2,7 @@
 joint-space multi-sine training / held-out motions."""
 
 from .circle import CircleTask, CircleTaskConfig, JointReference, paper_disturbance
-from .runner import TrackingLog, run_tracking, tracking_metrics
+from ..sim.closed_loop import TrackingLog, run_tracking, tracking_metrics  # the MuJoCo closed loop, re-exported
 from .sinusoid import SinusoidConfig, SinusoidTask
 
 __all__ = [

@@ -25,9 +25,9 @@ from typing import List, Tuple
 import torch
 from torch import Tensor
 
-from .inner.contract import ControlDiag, ControlModule, diag_with
-from .robots.base import DynamicModel
-from .validation import check_finite, check_tensor, per_joint
+from .contract import ControlDiag, ControlModule, diag_with
+from ..robots.base import DynamicModel
+from ..validation import check_finite, check_tensor, per_joint
 
 __all__ = ["PDGravity", "PIDGravity", "GravityCompensated", "NominalFeedforward", "FRANKA_K", "FRANKA_D"]
 

@@ -29,13 +29,15 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from typing import Callable, Optional
+from typing import TYPE_CHECKING, Callable, Optional
 
 import torch
 
 from ..inner.contract import DIAG_FIELDS, ControlDiag
-from ..sim.mujoco_plant import MujocoPlant
-from .circle import JointReference
+from .mujoco_plant import MujocoPlant
+
+if TYPE_CHECKING:  # the task package imports this module
+    from ..tasks.circle import JointReference
 
 __all__ = ["TrackingLog", "run_tracking", "tracking_metrics"]
 

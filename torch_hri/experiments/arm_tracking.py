@@ -1,0 +1,617 @@
+"""The Table II comparison engine for any arm: PD vs PID vs adaptive NN vs ABLF + NN (and any
+registered controller) on a perturbed MuJoCo plant.
+
+``torch-hri panda tracking`` (:mod:`torch_hri.experiments.panda_tracking`) runs it on the closed-form
+Panda, ``torch-hri tracking --robot FILE`` (:mod:`torch_hri.experiments.tracking`) on any arm's file.
+
+The task is fixed (torch_hri.tasks.circle): a TCP circle of radius 0.1 m, period 5 s, in the y–z
+plane through the home TCP, turned into joint references by IK, with the paper's disturbance
+f(t) = [sin t + 1, cos t + 0.5, 0] N acting on the TCP (and measured exactly by the controllers that
+use it). The plant is the arm's MuJoCo file with ±20 % link masses/inertias, extra joint damping and
+Coulomb friction (seeded); every controller gets the nominal gravity compensation the real robot
+adds in torque mode and the same torque limits (87/12 N·m on the Panda, applied by the plant).
+
+Writes ``DIR/result.json`` ({"controllers": {name: metrics}}, the metrics defined in
+torch_hri.sim.closed_loop), ``DIR/config.yaml``, PNGs like the paper's Figs 9–13 and TensorBoard
+logs under ``DIR/tb``.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from pathlib import Path
+from typing import Optional, Sequence
+
+import torch
+import yaml
+
+from torch_hri.inner.baselines import FRANKA_D, FRANKA_K, GravityCompensated, PDGravity, PIDGravity
+from torch_hri.cli import ArgumentParser
+from torch_hri.config import OutputSection, add_config_arguments, config_from_args, to_dict
+from torch_hri.inner import ABLFController, AdaptiveNNController, AsymmetricBarrier, RBFCompensator
+from torch_hri.inner.bounded_ablf import BoundedABLFController
+from torch_hri.runs import add_output_arguments, prepare_run_dir, provenance
+from torch_hri.io import atomic_write_json, atomic_write_text
+from torch_hri.robots.panda import Panda
+from torch_hri.robots.perturb import PlantSection
+from torch_hri.sim import MujocoPlant
+from torch_hri.inner.defaults import scaled_gamma
+from torch_hri.sim.sensing import COMMAND_METRIC_DEFINITIONS, SensingSection, command_metrics, command_path
+from torch_hri.tasks import CircleTask, CircleTaskConfig, JointReference, paper_disturbance, run_tracking, tracking_metrics
+
+CONTROLLERS = ("pd", "pid", "adaptive_nn", "ablf_nn")
+
+# ------------------------------------------------------------------------------------------ config
+
+
+@dataclasses.dataclass
+class SimConfig(PlantSection):
+    """``sim:`` the perturbed plant (keys of :class:`PlantSection`) and the run's horizon and start."""
+
+    t_final: float = 5.0  # s (one period of the circle)
+    z1_0: Optional[list[float]] = dataclasses.field(default_factory=lambda: [0.0] * 7)  # initial error q(0) − q_r(0), rad (null: zeros)
+    start_on_reference_velocity: bool = True  # q̇(0) = q̇_r(0); false: start at rest
+    disturbance_scale: float = 1.0  # multiplies the paper's f(t)
+
+
+@dataclasses.dataclass
+class PDConfig:
+    """franka_ros joint-impedance example gains (the PD baseline of every Panda comparison)."""
+
+    K: Optional[list[float]] = dataclasses.field(default_factory=lambda: list(FRANKA_K))  # null: from the model
+    D: Optional[list[float]] = dataclasses.field(default_factory=lambda: list(FRANKA_D))
+
+
+@dataclasses.dataclass
+class PIDConfig:
+    # K_I = 10 K: best of the sweep K_I = κ K, κ ∈ {2, …, 18} (docs/panda.md)
+    K_I: Optional[list[float]] = dataclasses.field(default_factory=lambda: [10.0 * k for k in FRANKA_K])
+    i_max: float = 0.05  # rad·s clamp on |∫z1|
+
+
+@dataclasses.dataclass
+class NNConfig:
+    """Per-joint RBF networks on [q_i, q̇_i, α_i, α̇_i] (16 corner nodes each, Γ_i = gamma·I_16)."""
+
+    layout: str = "per_joint"
+    centres: str = "corners"
+    grid_points: int = 3
+    variance: float = 1.5
+    gamma: float = 200.0
+    sigma: float = 0.02
+    leakage: str = "e"
+    normalise: bool = True  # centres in [−1, 1] after scaling each input by its operating range
+    # floors of the per-signal scales (q, q̇, α, α̇): a joint that hardly moves must not blow up its inputs
+    scale_floor: list[float] = dataclasses.field(default_factory=lambda: [0.05, 0.1, 0.1, 0.5])
+    adaptation: str = "standard"  # or "low_frequency" (torch_hri.inner.rbf): κ = lf_gain, λ = lf_bandwidth [rad/s]
+    lf_gain: float = 1.0
+    lf_bandwidth: float = 2.0
+
+
+@dataclasses.dataclass
+class ABLFConfig:
+    k_i: Optional[list[float]] = dataclasses.field(default_factory=lambda: [50.0] * 7)
+    K2: Optional[list[float]] = dataclasses.field(default_factory=lambda: [10.0] * 7)
+    # the paper's Sec. 5 bounds (k_a printed negative; positive per docs/paper_notes.md): used by bounds = "constant"
+    k_a: Optional[list[float]] = dataclasses.field(default_factory=lambda: [1.2, 1.2, 1.5, 2.0, 2.0, 2.0, 1.8])
+    k_b: Optional[list[float]] = dataclasses.field(default_factory=lambda: [2.0, 2.0, 2.0, 3.0, 2.0, 2.6, 1.5])
+    # "joint_limits": eq. 39 time-varying k_a = q_r − (q_min + margin), k_b = (q_max − margin) − q_r;
+    # "constant": the k_a, k_b above, each shrunk so that q_r ± bound stays inside the limits along the task
+    bounds: str = "joint_limits"
+    bound_margin: float = 0.05  # rad kept between the barrier and the joint limits
+    # bounded virtual control |α − q̇_r| <= t_max [rad/s] (scalar or per joint; null: eq. 35 unbounded) and
+    # no adaptation while |z2| > freeze_above [rad/s] (null: always), torch_hri.inner.bounded_ablf
+    t_max: Optional[float | list[float]] = None
+    freeze_above: Optional[float] = None
+    pinv: str = "damped"
+    eps: float = 1e-3
+
+
+@dataclasses.dataclass
+class AdaptiveNNConfig:
+    k: Optional[list[float]] = dataclasses.field(default_factory=lambda: [50.0] * 7)
+    K2: Optional[list[float]] = dataclasses.field(default_factory=lambda: [10.0] * 7)
+
+
+@dataclasses.dataclass
+class LearnedSettings:
+    """One set of learned-controller settings (the paper's Sec. 5 or our tuned ones)."""
+
+    ablf: ABLFConfig = dataclasses.field(default_factory=ABLFConfig)
+    adaptive_nn: AdaptiveNNConfig = dataclasses.field(default_factory=AdaptiveNNConfig)
+    nn: NNConfig = dataclasses.field(default_factory=NNConfig)
+
+
+@dataclasses.dataclass
+class OutputConfig(OutputSection):
+    """``output:`` the shared keys and ``tb_every``."""
+
+    tb_every: int = 10  # steps between TensorBoard points
+
+
+@dataclasses.dataclass
+class PandaTrackingConfig:
+    settings: str = "tuned"  # which LearnedSettings drive adaptive_nn / ablf_nn: "tuned" or "paper"
+    also_run_other_settings: bool = True  # report the other settings under "other_settings"
+    ablations: bool = True  # also run ablf_nn without its network ("ablf_no_nn"), reported under "ablations"
+    controllers: list[str] = dataclasses.field(default_factory=lambda: list(CONTROLLERS))
+    sim: SimConfig = dataclasses.field(default_factory=SimConfig)
+    task: CircleTaskConfig = dataclasses.field(default_factory=CircleTaskConfig)
+    pd: PDConfig = dataclasses.field(default_factory=PDConfig)
+    pid: PIDConfig = dataclasses.field(default_factory=PIDConfig)
+    paper: LearnedSettings = dataclasses.field(default_factory=LearnedSettings)
+    tuned: LearnedSettings = dataclasses.field(default_factory=LearnedSettings)
+    sensing: SensingSection = dataclasses.field(default_factory=SensingSection)
+    output: OutputConfig = dataclasses.field(default_factory=OutputConfig)
+
+    def validate(self) -> None:
+        """Raise ValueError for settings other than "tuned"/"paper", an unknown controller, ``sim.t_final`` <= 0,
+        a bad ``ablf.bounds`` / negative ``ablf.bound_margin`` in either
+        settings block (called by :func:`main`)."""
+        if self.settings not in ("tuned", "paper"):
+            raise ValueError(f"settings: expected 'tuned' or 'paper', got {self.settings!r}")
+        bad = [c for c in self.controllers if c not in CONTROLLERS]
+        if bad:
+            raise ValueError(f"controllers: unknown {bad}; valid: {list(CONTROLLERS)}")
+        if not self.sim.t_final > 0:
+            raise ValueError(f"sim.t_final: must be > 0, got {self.sim.t_final}")
+        self.sensing.validate()
+        for name in ("paper", "tuned"):
+            s = getattr(self, name)
+            if s.ablf.bounds not in ("joint_limits", "constant"):
+                raise ValueError(f"{name}.ablf.bounds: expected 'joint_limits' or 'constant', got {s.ablf.bounds!r}")
+            if not s.ablf.bound_margin >= 0:
+                raise ValueError(f"{name}.ablf.bound_margin: must be >= 0, got {s.ablf.bound_margin}")
+
+
+# ------------------------------------------------------------------------------------------ building
+
+
+#: every per-joint key of the config: null means "derive from the robot model" (torch_hri.inner.defaults)
+PER_JOINT_KEYS = ("sim.z1_0", "pd.K", "pd.D", "pid.K_I", "{s}.ablf.k_i", "{s}.ablf.K2", "{s}.ablf.k_a", "{s}.ablf.k_b",
+                  "{s}.adaptive_nn.k", "{s}.adaptive_nn.K2")
+
+
+def robot_agnostic_config() -> PandaTrackingConfig:
+    """The default config for an arm we know nothing about: the shipped ``configs/panda_tracking.yaml``
+    (its horizon, task, sensing, network and adaptation settings) with every per-joint value null,
+    i.e. derived from the model by :func:`resolve_config` (gains, ``sim.z1_0``) or by the sensing
+    section (``sensing.torque_limit``, ``sensing.velocity_limit``: the model's limits)."""
+    from torch_hri.config import load_config
+    from torch_hri.resources import config_path
+
+    cfg = load_config(PandaTrackingConfig, config_path("panda_tracking.yaml"))
+    for key in PER_JOINT_KEYS + ("sensing.torque_limit", "sensing.velocity_limit"):
+        for block in (("paper", "tuned") if "{s}" in key else ("",)):
+            *path, leaf = key.format(s=block).split(".")
+            obj = cfg
+            for part in path:
+                obj = getattr(obj, part)
+            setattr(obj, leaf, None)
+    return cfg
+
+
+def resolve_config(cfg: PandaTrackingConfig, robot, dt: float) -> tuple[PandaTrackingConfig, dict]:
+    """A copy of ``cfg`` with every null per-joint value replaced by its model-derived default
+    (:func:`torch_hri.inner.defaults.derive_gains` at the control period ``dt``), and a record of what
+    was derived (``{key: values}``). Explicit values must have ``robot.n_dof`` entries.
+
+    Raises:
+        ValueError: a per-joint list of the wrong length (naming the key).
+    """
+    from torch_hri.inner.defaults import derive_gains
+
+    cfg = copy.deepcopy(cfg)
+    n = robot.n_dof
+    g = None
+    derived: dict = {}
+
+    def fill(obj, leaf: str, key: str, value, note: str | None = None) -> None:
+        cur = getattr(obj, leaf)
+        if cur is None:
+            vals = [float(v) for v in (value() if callable(value) else value)]
+            setattr(obj, leaf, vals)
+            derived[key] = note or [float(f"{v:.6g}") for v in vals]
+        elif len(cur) != n:
+            raise ValueError(f"{key}: expected {n} values (one per joint of the robot), got {len(cur)}")
+
+    def gains(margin: float):
+        nonlocal g
+        if g is None or g[0] != margin:
+            g = (margin, derive_gains(robot, dt, bound_margin=margin))
+        return g[1]
+
+    fill(cfg.sim, "z1_0", "sim.z1_0", [0.0] * n)
+    m0 = cfg.tuned.ablf.bound_margin
+    fill(cfg.pd, "K", "pd.K", lambda: gains(m0).K.tolist())
+    fill(cfg.pd, "D", "pd.D", lambda: gains(m0).D.tolist())
+    fill(cfg.pid, "K_I", "pid.K_I", lambda: gains(m0).K_I.tolist())
+    for name in ("paper", "tuned"):
+        st = getattr(cfg, name)
+        mg = st.ablf.bound_margin
+        fill(st.ablf, "k_i", f"{name}.ablf.k_i", lambda: gains(mg).k_i.tolist())
+        fill(st.ablf, "K2", f"{name}.ablf.K2", lambda: gains(mg).K2.tolist())
+        limits = "the distance from the reference to the margined joint limits along the task"
+        fill(st.ablf, "k_a", f"{name}.ablf.k_a", [math.inf] * n, limits)
+        fill(st.ablf, "k_b", f"{name}.ablf.k_b", [math.inf] * n, limits)
+        fill(st.adaptive_nn, "k", f"{name}.adaptive_nn.k", lambda: gains(mg).k.tolist())
+        fill(st.adaptive_nn, "K2", f"{name}.adaptive_nn.K2", lambda: gains(mg).K2.tolist())
+    return cfg, derived
+
+
+_REF_CACHE: dict = {}
+
+
+def make_reference(panda, task_cfg: CircleTaskConfig, t_final: float, dt: float) -> JointReference:
+    """Joint references on the plant's grid t_k = k·dt, k < t_final/dt (cached per process and robot model).
+
+    ``panda``: any robot model with ``fk``/``ik``/``jacobian6``/``jacobian_dot`` (Panda, SerialArm)."""
+    T = int(round(t_final / dt))
+    # the closed-form Panda of one file is one model whatever the instance; any other robot is keyed on
+    # itself (the cache holds it, so its id cannot be recycled)
+    who = ("Panda", panda.xml, panda.site) if type(panda).__name__ == "Panda" else ("robot", id(panda))
+    key = who + (task_cfg.radius, task_cfg.period, task_cfg.fd_step, T, dt)
+    hit = _REF_CACHE.get(key)
+    if hit is not None and (who[0] == "Panda" or hit[0] is panda):
+        return hit[1]
+    t = torch.arange(T, dtype=torch.float64) * dt
+    ref = CircleTask(panda, task_cfg).joint_reference(t)
+    if not ref.converged:
+        raise RuntimeError(f"task: the IK did not converge along the circle (max residual "
+                           f"{float(ref.ik_residual.max()):.3g}); is the circle of task.radius around the home TCP reachable?")
+    _REF_CACHE[key] = (panda, ref)
+    return ref
+
+
+def make_barrier(panda, cfg: ABLFConfig, ref: JointReference) -> AsymmetricBarrier:
+    """The ABLF constraint set −k_a < z1 < k_b for the robot's n joints (``cfg`` resolved: no nulls).
+
+    ``cfg.bounds == "joint_limits"``: the time-varying bounds of eq. (39), k_a = q_r − (q_min + margin),
+    k_b = (q_max − margin) − q_r, so q stays ``bound_margin`` rad inside the joint limits.
+    ``"constant"``: the paper's Sec. 5 ``k_a``, ``k_b`` [rad], each shrunk to the smallest distance from
+    ``ref.q_r`` to the margined limits along the task. ``ref.q_r``: (T, 7) [rad].
+    """
+    lo = panda.q_min + cfg.bound_margin
+    hi = panda.q_max - cfg.bound_margin
+    if cfg.bounds == "joint_limits":
+        n = lo.shape[-1]
+        return AsymmetricBarrier(k_a=torch.ones(n), k_b=torch.ones(n), lower=lo, upper=hi)
+    ka = torch.minimum(torch.tensor(cfg.k_a, dtype=torch.float64), (ref.q_r - lo).amin(0))
+    kb = torch.minimum(torch.tensor(cfg.k_b, dtype=torch.float64), (hi - ref.q_r).amin(0))
+    return AsymmetricBarrier(k_a=ka, k_b=kb)
+
+
+def make_compensator(cfg: NNConfig, ref: JointReference, robot=None) -> RBFCompensator:
+    """Per-joint networks with inputs normalised by their operating range along the reference.
+
+    With ``robot``, joint i adapts with Γ_i = ``cfg.gamma`` · s_i, the inertia scaling of
+    :func:`torch_hri.inner.defaults.adaptation_gain_scale` (1 for every Panda and UR5e joint).
+
+    offset = centre of q_r (q) and 0 (velocities); scale = half-range of q_r (q), max|q̇_r| (q̇ and α),
+    max|q̈_r| (α̇), each floored by ``scale_floor`` (α, α̇ differ from q̇_r, q̈_r only by feedback terms
+    that are small while tracking).
+    """
+    n = ref.q_r.shape[-1]
+    gamma = cfg.gamma if robot is None else scaled_gamma(cfg.gamma, robot)
+    if not cfg.normalise:
+        return RBFCompensator(n, layout=cfg.layout, centres=cfg.centres, grid_points=cfg.grid_points,
+                              variance=cfg.variance, gamma=gamma, sigma=cfg.sigma, leakage=cfg.leakage,
+                              adaptation=cfg.adaptation, lf_gain=cfg.lf_gain, lf_bandwidth=cfg.lf_bandwidth)
+    qr = ref.q_r
+    off_q = 0.5 * (qr.amax(0) + qr.amin(0))
+    fl = torch.tensor(cfg.scale_floor, dtype=torch.float64)
+    s_q = torch.maximum(0.5 * (qr.amax(0) - qr.amin(0)), fl[0].expand(n))
+    vmax = ref.qd_r.abs().amax(0)
+    s_v = torch.maximum(vmax, fl[1].expand(n))
+    s_a = torch.maximum(vmax, fl[2].expand(n))
+    s_ad = torch.maximum(ref.qdd_r.abs().amax(0), fl[3].expand(n))
+    if cfg.layout == "per_joint":
+        z = torch.zeros(n)
+        offset = torch.stack([off_q, z, z, z], -1).to(torch.float64)  # (n, 4)
+        scale = torch.stack([s_q, s_v, s_a, s_ad], -1)
+    else:
+        offset = torch.cat([off_q, torch.zeros(3 * n, dtype=torch.float64)])
+        scale = torch.cat([s_q, s_v, s_a, s_ad])
+    return RBFCompensator(n, layout=cfg.layout, centres=cfg.centres, grid_points=cfg.grid_points, variance=cfg.variance,
+                          offset=offset, scale=scale, gamma=gamma, sigma=cfg.sigma, leakage=cfg.leakage,
+                          adaptation=cfg.adaptation, lf_gain=cfg.lf_gain, lf_bandwidth=cfg.lf_bandwidth)
+
+
+def build_controllers(cfg: PandaTrackingConfig, panda, ref: JointReference, settings: LearnedSettings,
+                      names: Sequence[str] | None = None, validate: bool = True) -> tuple[dict, AsymmetricBarrier]:
+    """Controllers by name, all wrapped to output the final torque before the plant's saturation.
+
+    ``panda``: the controllers' robot model (Panda or any SerialArm); ``cfg`` and ``settings`` must be
+    resolved for it (:func:`resolve_config`: no null per-joint values)."""
+    names = list(cfg.controllers if names is None else names)
+    barrier = make_barrier(panda, settings.ablf, ref)
+    lim = panda.torque_limit
+    out = {}
+    for name in names:
+        if name == "pd":
+            out[name] = PDGravity(panda, K=cfg.pd.K, D=cfg.pd.D, torque_limit=lim, validate=validate)
+        elif name == "pid":
+            out[name] = PIDGravity(panda, K_I=cfg.pid.K_I, K=cfg.pd.K, D=cfg.pd.D, i_max=cfg.pid.i_max,
+                                   torque_limit=lim, validate=validate)
+        elif name == "adaptive_nn":
+            a = settings.adaptive_nn
+            comp = make_compensator(settings.nn, ref, panda)
+            inner = AdaptiveNNController(panda, comp, k_i=a.k, K2=a.K2, barrier=barrier, validate=validate)
+            out[name] = GravityCompensated(inner, panda)
+        elif name in ("ablf_nn", "ablf_no_nn"):
+            b = settings.ablf
+            comp = make_compensator(settings.nn, ref, panda) if name == "ablf_nn" else None
+            if b.t_max is None:
+                inner = ABLFController(panda, barrier, k_i=b.k_i, K2=b.K2, compensator=comp, pinv=b.pinv, eps=b.eps,
+                                       validate=validate)
+            else:  # the bounded virtual control for saturating torques (torch_hri.inner.bounded_ablf)
+                inner = BoundedABLFController(panda, barrier, k_i=b.k_i, K2=b.K2, compensator=comp, pinv=b.pinv,
+                                              eps=b.eps, t_max=b.t_max, freeze_above=b.freeze_above, validate=validate)
+            out[name] = GravityCompensated(inner, panda)
+        else:
+            raise ValueError(f"controller {name!r}: expected one of {CONTROLLERS + ('ablf_no_nn',)}")
+    return out, barrier
+
+
+def make_plant(cfg: PandaTrackingConfig, batch: int = 1, seed: int | None = None,
+               kinematics=None) -> MujocoPlant:
+    """The perturbed plant of ``cfg.sim``; pass the controllers' robot model as ``kinematics`` to share FK
+    (its file is the plant's model: ``assets/panda.xml`` for a default Panda, the arm's file for a SerialArm)."""
+    s = cfg.sim
+    src = {}
+    if kinematics is not None:
+        # a file path lets MuJoCo resolve meshes and includes next to it; Panda keeps only its text
+        path = getattr(kinematics, "path", None)
+        src = {"path": path} if path is not None else {"xml": kinematics.xml}
+    return MujocoPlant(batch, **src, perturbation=s.perturbation(), seed=s.seed if seed is None else seed,
+                       kinematics=kinematics)
+
+
+def disturbance_fn(scale: float | torch.Tensor = 1.0):
+    """f(t, q, q̇) = scale · [sin t + 1, cos t + 0.5, 0] N; ``scale`` scalar or (B, 1) per robot."""
+
+    def f(tk: float, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
+        base = paper_disturbance(torch.tensor(tk, dtype=q.dtype)).expand(q.shape[0], 3)
+        return base * scale
+
+    return f
+
+
+# ------------------------------------------------------------------------------------------ running
+
+
+def run_one(name: str, controller, plant: MujocoPlant, ref: JointReference, barrier: AsymmetricBarrier,
+            cfg: PandaTrackingConfig, writer=None, tag: str | None = None):
+    """Simulate one controller on the circle task and compute its metrics.
+
+    Starts at q(0) = q_r(0) + ``sim.z1_0`` and q̇(0) = q̇_r(0) (or rest, if
+    ``sim.start_on_reference_velocity`` is false), with the paper's TCP disturbance scaled by
+    ``sim.disturbance_scale``. Every ``output.tb_every`` steps, logs max |z1|, the barrier margin and the
+    network's ‖S‖, max|ŴᵀS|, ‖Ŵ‖ to ``writer`` under ``tag`` (default ``name``).
+
+    Returns:
+        (log, metrics): the :class:`~torch_hri.sim.closed_loop.TrackingLog` and the
+        :func:`~torch_hri.sim.closed_loop.tracking_metrics` dict plus ``smoothness`` (mean |dτ/dt| [N·m/s]),
+        ``wall_time_s`` and the command metrics of :func:`torch_hri.sim.sensing.command_metrics`
+        (``max_torque_rate``, ``p99_torque_rate``, ``torque_rate_violations``,
+        ``velocity_limit_violations``, ...) of the command before the rate limiter. The controller
+        sees what ``cfg.sensing`` measures and its torque goes through the ``cfg.sensing`` command path.
+
+    Raises:
+        SimulationDiverged: if the plant diverges.
+    """
+    dt = plant.dtype
+    n = ref.q_r.shape[-1]
+    z1_0 = torch.zeros(n, dtype=dt) if cfg.sim.z1_0 is None else torch.tensor(cfg.sim.z1_0, dtype=dt)
+    q0 = ref.q_r[0].to(dt) + z1_0
+    qd0 = ref.qd_r[0].to(dt) if cfg.sim.start_on_reference_velocity else torch.zeros(n, dtype=dt)
+    tb_every = max(1, cfg.output.tb_every)
+    tag = tag or name
+
+    comps = controller.compensators()
+
+    def on_step(k: int, diag) -> None:
+        if writer is None or k % tb_every:
+            return
+        writer.add_scalar(f"{tag}/abs_error_max", float(diag.z1.abs().max()), k)
+        if diag.margin is not None:
+            writer.add_scalar(f"{tag}/barrier_margin", float(diag.margin.min()), k)
+        if diag.S is not None:
+            writer.add_scalar(f"{tag}/S_norm", float(diag.S.norm(dim=-1).max()), k)
+            writer.add_scalar(f"{tag}/nn_out_max", float(diag.nn_out.abs().max()), k)
+            writer.add_scalar(f"{tag}/W_norm", float(comps[0].weight_norm().max()), k)
+
+    sensor, command, limits = command_path(cfg.sensing, plant, ref.q_r.shape[-1])
+    log = run_tracking(controller, plant, ref, disturbance_fn(cfg.sim.disturbance_scale),
+                       bounds_fn=lambda q_r: barrier.bounds(q_r), q0=q0, qd0=qd0, on_step=on_step,
+                       progress=cfg.output.progress, desc=tag, sensor=sensor, command=command)
+    m = tracking_metrics(log, plant.q_min, plant.q_max)
+    m.update(command_metrics(log, plant.dt, limits))
+    m["smoothness"] = float((log.tau[1:] - log.tau[:-1]).abs().mean() / plant.dt)  # mean |dτ/dt|, N·m/s
+    m["wall_time_s"] = log.wall_time
+    return log, m
+
+
+def _plots(out: Path, logs: dict, ref: JointReference, panda: Panda, metrics: dict) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = []
+    n = ref.q_r.shape[-1]
+    t = ref.t[: next(iter(logs.values())).t.shape[0]].numpy()
+    # Fig. 9: TCP trajectory in the y–z plane
+    fig, ax = plt.subplots(figsize=(5, 5))
+    ax.plot(ref.x_d[:, 1], ref.x_d[:, 2], "k--", lw=1, label="reference")
+    for name, log in logs.items():
+        p, _ = panda.fk(log.q[:, 0])
+        ax.plot(p[:, 1], p[:, 2], lw=1, label=name)
+    ax.set_xlabel("y [m]"), ax.set_ylabel("z [m]"), ax.set_aspect("equal"), ax.legend(), ax.set_title("TCP trajectory (Fig. 9)")
+    files.append(_save(fig, out / "fig09_tcp_trajectory.png"))
+    # Fig. 10: joint tracking errors
+    fig, axs = plt.subplots(n, 1, figsize=(8, 12), sharex=True)
+    for j in range(n):
+        for name, log in logs.items():
+            axs[j].plot(t, log.z1[:, 0, j], lw=0.8, label=name)
+        axs[j].axhline(0.0, color="g", lw=0.5)
+        axs[j].set_ylabel(f"z1,{j + 1} [rad]")
+    axs[0].legend(ncol=4, fontsize=7), axs[-1].set_xlabel("t [s]"), fig.suptitle("Joint tracking errors (Fig. 10)")
+    files.append(_save(fig, out / "fig10_joint_errors.png"))
+    # Fig. 11: average error per controller
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    names = list(metrics)
+    ax.bar(names, [metrics[n]["average_error"] for n in names], color="tab:blue")
+    ax.set_ylabel("average |e| [rad]"), ax.set_title("Average error (Fig. 11)")
+    files.append(_save(fig, out / "fig11_average_error.png"))
+    # Fig. 12: smoothness (mean |dτ/dt|)
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.bar(names, [metrics[n]["smoothness"] for n in names], color="tab:orange")
+    ax.set_ylabel("mean |dτ/dt| [N·m/s]"), ax.set_title("Torque smoothness (Fig. 12 analogue)")
+    files.append(_save(fig, out / "fig12_smoothness.png"))
+    # Fig. 13: input torques of the learned controller
+    key = "ablf_nn" if "ablf_nn" in logs else names[-1]
+    fig, axs = plt.subplots(n, 1, figsize=(8, 12), sharex=True)
+    for j in range(n):
+        axs[j].plot(t, logs[key].tau[:, 0, j], lw=0.8)
+        axs[j].set_ylabel(f"τ{j + 1} [N·m]")
+    axs[-1].set_xlabel("t [s]"), fig.suptitle(f"Input torques, {key} (Fig. 13)")
+    files.append(_save(fig, out / "fig13_torques.png"))
+    # the joint errors with their (time-varying) bounds, for the learned controller
+    fig, axs = plt.subplots(n, 1, figsize=(8, 12), sharex=True)
+    for j in range(n):
+        lg = logs[key]
+        axs[j].plot(t, lg.z1[:, 0, j], lw=0.8, label="z1")
+        axs[j].plot(t, -lg.k_a[:, 0, j], "r--", lw=0.6, label="−k_a")
+        axs[j].plot(t, lg.k_b[:, 0, j], "r--", lw=0.6, label="k_b")
+        axs[j].set_ylabel(f"joint {j + 1} [rad]")
+    axs[0].legend(ncol=3, fontsize=7), axs[-1].set_xlabel("t [s]"), fig.suptitle(f"Errors and barrier bounds, {key}")
+    files.append(_save(fig, out / "errors_with_bounds.png"))
+    return files
+
+
+def _save(fig, path: Path) -> str:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path.name
+
+
+def _table(metrics: dict) -> str:
+    rows = ["| controller | average error [rad] | error variance [rad²] | max |e| [rad] | bounds held | joint-limit violations | torque saturation |",
+            "|---|---|---|---|---|---|---|"]
+    for name, m in metrics.items():
+        rows.append(f"| {name} | {m['average_error']:.3e} | {m['error_variance']:.3e} | {max(m['max_abs_error']):.5f} | "
+                    f"{m['bounds_held']} | {m['joint_limit_violations']} | {m['torque_saturation_fraction']:.4f} |")
+    return "\n".join(rows)
+
+
+def _check_reference(cfg: PandaTrackingConfig, robot, ref: JointReference) -> None:
+    """Raise ValueError (naming the joint) when q_r leaves the joint limits shrunk by a settings
+    block's ``ablf.bound_margin``: the barrier of eq. 39 would be empty there."""
+    for name in ("tuned", "paper"):
+        m = getattr(cfg, name).ablf.bound_margin
+        lo, hi = robot.q_min + m, robot.q_max - m
+        bad = ((ref.q_r <= lo) | (ref.q_r >= hi)).any(0)
+        if bool(bad.any()):
+            j = int(torch.nonzero(bad)[0])
+            jn = robot.joint_names[j] if hasattr(robot, "joint_names") else f"{j + 1}"
+            raise ValueError(f"task: the reference of joint '{jn}' reaches within {name}.ablf.bound_margin = {m} rad "
+                             f"of its limits [{float(robot.q_min[j]):.4f}, {float(robot.q_max[j]):.4f}] "
+                             f"(q_r in [{float(ref.q_r[:, j].min()):.4f}, {float(ref.q_r[:, j].max()):.4f}]); "
+                             f"move the home pose or shrink task.radius")
+
+
+def run_experiment(cfg: PandaTrackingConfig, panda, out_arg, overwrite: bool, label: str,
+                   robot_info: dict | None = None) -> int:
+    """The Table II comparison on the perturbed MuJoCo plant of ``panda``'s file (any arm).
+
+    ``cfg`` may hold null per-joint values (derived from the model, :func:`resolve_config`; the
+    resolved config is what config.yaml records). ``out_arg``/``overwrite``: the run directory
+    rules of :func:`torch_hri.runs.prepare_run_dir`. ``robot_info``: extra result.json ``robot`` keys.
+    Returns the exit status 0.
+    """
+    plant = make_plant(cfg, kinematics=panda)
+    try:
+        cfg, derived = resolve_config(cfg, panda, plant.dt)
+        ref = make_reference(panda, cfg.task, cfg.sim.t_final, plant.dt)
+        _check_reference(cfg, panda, ref)
+        command_path(cfg.sensing, plant, panda.n_dof)  # the sensing section's per-joint lists, checked now
+    except (ValueError, RuntimeError):
+        plant.close()
+        raise
+    out = prepare_run_dir(out_arg, overwrite)
+    prov = provenance(to_dict(cfg), label)
+    atomic_write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False), out / "config.yaml")
+    writer = None
+    if cfg.output.tensorboard:
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(out / "tb"))
+    main_settings = getattr(cfg, cfg.settings)
+    ctrls, barrier = build_controllers(cfg, panda, ref, main_settings)
+    metrics, logs = {}, {}
+    for name, c in ctrls.items():
+        log, m = run_one(name, c, plant, ref, barrier, cfg, writer)
+        metrics[name], logs[name] = m, log
+        print(f"{name:12s} average error {m['average_error']:.3e} rad  variance {m['error_variance']:.3e}  "
+              f"bounds held {m['bounds_held']}  limit violations {m['joint_limit_violations']}  "
+              f"saturation {m['torque_saturation_fraction']:.4f}", flush=True)
+    other = {}
+    other_name = "paper" if cfg.settings == "tuned" else "tuned"
+    if cfg.also_run_other_settings:
+        learned = [n for n in cfg.controllers if n in ("adaptive_nn", "ablf_nn")]
+        octrls, obarrier = build_controllers(cfg, panda, ref, getattr(cfg, other_name), learned)
+        for name, c in octrls.items():
+            _, m = run_one(name, c, plant, ref, obarrier, cfg, writer, tag=f"{other_name}/{name}")
+            other[name] = m
+            print(f"{name:12s} ({other_name} settings) average error {m['average_error']:.3e} rad  "
+                  f"bounds held {m['bounds_held']}", flush=True)
+    ablations = {}
+    if cfg.ablations and "ablf_nn" in cfg.controllers:
+        actrls, abarrier = build_controllers(cfg, panda, ref, main_settings, ["ablf_no_nn"])
+        _, m = run_one("ablf_no_nn", actrls["ablf_no_nn"], plant, ref, abarrier, cfg, writer)
+        ablations["ablf_no_nn"] = m
+        print(f"{'ablf_no_nn':12s} (ablation: same ABLF, no network) average error {m['average_error']:.3e} rad", flush=True)
+    if writer is not None:
+        writer.close()
+    plant.close()
+    result = {
+        "controllers": metrics,
+        "settings": cfg.settings,
+        "provenance": prov,
+        "other_settings": {"name": other_name, "controllers": other} if other else {},
+        "ablations": ablations,
+        "robot": {"model": getattr(panda, "path", None) or "assets/panda.xml", "class": type(panda).__name__,
+                  "n_dof": panda.n_dof, "tcp": panda.site, "derived_defaults": derived, **(robot_info or {})},
+        "task": {"radius_m": cfg.task.radius, "period_s": cfg.task.period, "t_final_s": cfg.sim.t_final,
+                 "dt_s": plant.dt, "disturbance": "f(t) = [sin t + 1, cos t + 0.5, 0] N"},
+        "plant": {"perturbed": cfg.sim.perturb, "seed": cfg.sim.seed,
+                  "mass_scale": plant.perturbations[0].mass_scale.tolist(),
+                  "extra_damping": plant.perturbations[0].extra_damping.tolist(),
+                  "frictionloss": plant.perturbations[0].frictionloss.tolist()},
+        "definitions": {
+            "average_error": "mean over samples and joints of |q - q_r| (rad)",
+            "error_variance": "mean over joints of the population variance over time of q_j - q_r,j (rad^2)",
+            "max_abs_error": "per joint max over time of |q - q_r| (rad)",
+            "bounds_held": "-k_a(t) < q - q_r < k_b(t) at every sample, bounds of the ablf_nn barrier",
+            "joint_limit_violations": "number of (sample, joint) with q outside the joint range",
+            "torque_saturation_fraction": "fraction of (sample, joint) with |tau_cmd| above the torque limit",
+            **COMMAND_METRIC_DEFINITIONS,
+        },
+        "sensing": to_dict(cfg.sensing),
+    }
+    if "pd" in metrics and "ablf_nn" in metrics:
+        result["ablf_over_pd"] = metrics["ablf_nn"]["average_error"] / metrics["pd"]["average_error"]
+    atomic_write_json(result, out / "result.json")
+    if cfg.output.plots:
+        result["figures"] = _plots(out, logs, ref, panda, metrics)
+        atomic_write_json(result, out / "result.json")
+    print(_table(metrics))
+    print(f"wrote {out / 'result.json'}")
+    return 0
+
