@@ -8,6 +8,7 @@ gives a list and ``--set gamma=0.99`` a float. Unknown keys are errors listing t
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import types
 import typing
@@ -24,12 +25,14 @@ __all__ = [
     "ConfigError",
     "OutputSection",
     "valid_keys",
+    "mapping_keys",
     "to_dict",
     "from_dict",
     "apply_overrides",
     "load_config",
     "add_config_arguments",
     "config_from_args",
+    "with_plugins",
 ]
 
 
@@ -54,6 +57,23 @@ def _is_dataclass_type(tp: Any) -> bool:
 def _field_types(cls: type) -> dict[str, Any]:
     hints = typing.get_type_hints(cls)
     return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
+
+
+def _is_mapping_type(tp: Any) -> bool:
+    return tp is dict or typing.get_origin(tp) is dict
+
+
+def mapping_keys(cls: type, prefix: str = "") -> list[str]:
+    """The dotted keys of a config's free-form mapping fields (``dict``-typed, e.g. ``controller_options``):
+    an override may reach inside them (``--set controller_options.my_pd.kp=200``); their contents are
+    validated by whoever reads them."""
+    keys: list[str] = []
+    for name, tp in _field_types(cls).items():
+        if _is_dataclass_type(tp):
+            keys.extend(mapping_keys(tp, prefix + name + "."))
+        elif _is_mapping_type(tp):
+            keys.append(prefix + name)
+    return keys
 
 
 def valid_keys(cls: type, prefix: str = "") -> list[str]:
@@ -89,6 +109,10 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
             except ConfigError as e:  # try the next alternative
                 errors.append(str(e))
         raise ConfigError(f"config key '{key}': value {value!r} matches none of {tp}")
+    if _is_mapping_type(tp):
+        if not isinstance(value, dict) or not all(isinstance(k, str) for k in value):
+            raise ConfigError(f"config key '{key}': expected a mapping like {{name: {{key: value}}}}, got {value!r}")
+        return copy.deepcopy(value)
     if origin is typing.Literal:
         if value not in args:
             raise ConfigError(f"config key '{key}': {value!r} is not one of {list(args)}")
@@ -167,16 +191,24 @@ def apply_overrides(cfg: T, overrides: Sequence[str]) -> T:
     data = to_dict(cfg)
     cls = type(cfg)
     keys = valid_keys(cls)
+    maps = mapping_keys(cls)
     for item in overrides:
         if "=" not in item:
             raise ConfigError(f"override {item!r} must look like section.key=value")
         key, text = item.split("=", 1)
         key = key.strip()
-        if key not in keys:
+        inside = next((m for m in maps if key.startswith(m + ".") and key != m + "."), None)
+        if key not in keys and inside is None:
             raise ConfigError(f"unknown config key '{key}'; valid keys: {', '.join(keys)}")
         node = data
         parts = key.split(".")
-        for p in parts[:-1]:
+        for i, p in enumerate(parts[:-1]):
+            if inside is not None and i >= inside.count("."):  # inside a mapping: make the path
+                nxt = node.get(p)
+                if nxt is None:
+                    nxt = node[p] = {}
+                elif not isinstance(nxt, dict):
+                    raise ConfigError(f"config key '{key}': '{'.'.join(parts[:i + 1])}' holds {nxt!r}, not a mapping")
             node = node[p]
         node[parts[-1]] = _parse_value(text, key)
     return from_dict(cls, data)
@@ -208,9 +240,16 @@ def load_config(cls: type[T], path: str | Path | None = None, overrides: Sequenc
     return apply_overrides(cfg, overrides)
 
 
-def add_config_arguments(parser: argparse.ArgumentParser, default_config: str | None = None) -> None:
-    """Add ``--config PATH`` and repeatable ``--set key=value`` to a CLI parser."""
+def add_config_arguments(parser: argparse.ArgumentParser, default_config: str | None = None,
+                         plugins: bool = False) -> None:
+    """Add ``--config PATH`` and repeatable ``--set key=value`` to a CLI parser; with ``plugins``, also
+    repeatable ``--plugin FILE.py`` (controllers of :mod:`torch_hri.inner.registry`; the config needs a
+    ``plugins`` key)."""
     parser.add_argument("--config", default=default_config, help="YAML config file")
+    if plugins:
+        parser.add_argument("--plugin", dest="plugins", action="append", default=[], metavar="FILE.py",
+                            help="a Python file that registers controllers (register_controller); repeatable; "
+                                 "then list them with --set controllers=[pd,NAME]")
     parser.add_argument(
         "--set",
         dest="overrides",
@@ -227,4 +266,19 @@ def config_from_args(cls: type[T], args: argparse.Namespace) -> T:
     ``args`` is the namespace of a parser set up by :func:`add_config_arguments`. Raises ConfigError
     for a missing or malformed file, an unknown key or a bad value.
     """
-    return load_config(cls, args.config, args.overrides)
+    return with_plugins(load_config(cls, args.config, args.overrides), args)
+
+
+def with_plugins(cfg: T, args: argparse.Namespace) -> T:
+    """``cfg`` with the ``--plugin`` files of ``args`` appended to its ``plugins`` (as absolute paths, so
+    config.yaml and worker processes find them from any directory), loaded now so that a broken file
+    is a one-line error before anything runs. A no-op for a parser without ``--plugin``."""
+    files = list(getattr(args, "plugins", None) or [])
+    if not files:
+        return cfg
+    from .inner.registry import load_plugins
+
+    load_plugins(files)
+    resolved = [str(Path(f).expanduser().resolve()) for f in files]
+    cfg.plugins = list(cfg.plugins) + [f for f in resolved if f not in cfg.plugins]
+    return cfg

@@ -5,7 +5,7 @@ In the repository the two folders sit at the top level; the wheel carries them a
 editable install and a plain checkout all find them through :func:`importlib.resources`. A checkout
 run without any install (``PYTHONPATH=.``) falls back to the folders beside the package.
 
-``resolve_config`` lets a command such as ``--config configs/panda_tracking.yaml`` work from any
+``resolve_config`` (and ``resolve_asset`` for ``--robot assets/ur5e.xml``) lets a command such as ``--config configs/panda_tracking.yaml`` work from any
 directory: a path that exists is used as given, otherwise a shipped config of that file name is.
 """
 
@@ -14,7 +14,7 @@ from __future__ import annotations
 import importlib.resources
 from pathlib import Path
 
-__all__ = ["asset_path", "config_path", "shipped_configs", "resolve_config"]
+__all__ = ["asset_path", "config_path", "shipped_configs", "resolve_config", "resolve_asset"]
 
 _KINDS = ("assets", "configs")
 
@@ -69,3 +69,13 @@ def resolve_config(path: str | Path) -> Path:
         if shipped.is_file():
             return shipped
     return p
+
+
+def resolve_asset(path: str | Path) -> Path:
+    """``path`` if it exists, else the shipped model of that file name when ``path`` is ``assets/NAME``
+    or a bare ``NAME`` (so ``--robot assets/ur5e.xml`` works from any directory); else ``path``."""
+    p = Path(path)
+    if p.exists() or p.parent not in (Path("."), Path("assets")):
+        return p
+    shipped = _folder("assets") / p.name
+    return shipped if shipped.is_file() else p

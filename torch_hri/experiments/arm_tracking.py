@@ -27,20 +27,20 @@ from typing import Optional, Sequence
 import torch
 import yaml
 
-from torch_hri.inner.baselines import FRANKA_D, FRANKA_K, GravityCompensated, PDGravity, PIDGravity
-from torch_hri.cli import ArgumentParser
-from torch_hri.config import OutputSection, add_config_arguments, config_from_args, to_dict
-from torch_hri.inner import ABLFController, AdaptiveNNController, AsymmetricBarrier, RBFCompensator
-from torch_hri.inner.bounded_ablf import BoundedABLFController
-from torch_hri.runs import add_output_arguments, prepare_run_dir, provenance
+from torch_hri.inner.baselines import FRANKA_D, FRANKA_K
+from torch_hri.config import OutputSection, to_dict
+from torch_hri.inner import AsymmetricBarrier
+from torch_hri.inner.builtin_controllers import make_barrier, make_compensator  # noqa: F401 (re-exported)
+from torch_hri.inner.registry import ControllerContext, build_controller, load_plugins, resolve_controllers
+from torch_hri.runs import prepare_run_dir, provenance
 from torch_hri.io import atomic_write_json, atomic_write_text
 from torch_hri.robots.panda import Panda
 from torch_hri.robots.perturb import PlantSection
 from torch_hri.sim import MujocoPlant
-from torch_hri.inner.defaults import scaled_gamma
 from torch_hri.sim.sensing import COMMAND_METRIC_DEFINITIONS, SensingSection, command_metrics, command_path
 from torch_hri.tasks import CircleTask, CircleTaskConfig, JointReference, paper_disturbance, run_tracking, tracking_metrics
 
+#: the default comparison (any registered name may be listed: torch_hri.inner.registry)
 CONTROLLERS = ("pd", "pid", "adaptive_nn", "ablf_nn")
 
 # ------------------------------------------------------------------------------------------ config
@@ -137,6 +137,9 @@ class PandaTrackingConfig:
     also_run_other_settings: bool = True  # report the other settings under "other_settings"
     ablations: bool = True  # also run ablf_nn without its network ("ablf_no_nn"), reported under "ablations"
     controllers: list[str] = dataclasses.field(default_factory=lambda: list(CONTROLLERS))
+    # options of registered controllers that take them, {name: {key: value}} (torch_hri.inner.registry)
+    controller_options: dict = dataclasses.field(default_factory=dict)
+    plugins: list[str] = dataclasses.field(default_factory=list)  # plugin files (--plugin FILE.py) defining controllers
     sim: SimConfig = dataclasses.field(default_factory=SimConfig)
     task: CircleTaskConfig = dataclasses.field(default_factory=CircleTaskConfig)
     pd: PDConfig = dataclasses.field(default_factory=PDConfig)
@@ -152,9 +155,8 @@ class PandaTrackingConfig:
         settings block (called by :func:`main`)."""
         if self.settings not in ("tuned", "paper"):
             raise ValueError(f"settings: expected 'tuned' or 'paper', got {self.settings!r}")
-        bad = [c for c in self.controllers if c not in CONTROLLERS]
-        if bad:
-            raise ValueError(f"controllers: unknown {bad}; valid: {list(CONTROLLERS)}")
+        load_plugins(self.plugins)
+        resolve_controllers(self.controllers, "arm", self.controller_options)
         if not self.sim.t_final > 0:
             raise ValueError(f"sim.t_final: must be > 0, got {self.sim.t_final}")
         self.sensing.validate()
@@ -265,94 +267,23 @@ def make_reference(panda, task_cfg: CircleTaskConfig, t_final: float, dt: float)
     return ref
 
 
-def make_barrier(panda, cfg: ABLFConfig, ref: JointReference) -> AsymmetricBarrier:
-    """The ABLF constraint set −k_a < z1 < k_b for the robot's n joints (``cfg`` resolved: no nulls).
-
-    ``cfg.bounds == "joint_limits"``: the time-varying bounds of eq. (39), k_a = q_r − (q_min + margin),
-    k_b = (q_max − margin) − q_r, so q stays ``bound_margin`` rad inside the joint limits.
-    ``"constant"``: the paper's Sec. 5 ``k_a``, ``k_b`` [rad], each shrunk to the smallest distance from
-    ``ref.q_r`` to the margined limits along the task. ``ref.q_r``: (T, 7) [rad].
-    """
-    lo = panda.q_min + cfg.bound_margin
-    hi = panda.q_max - cfg.bound_margin
-    if cfg.bounds == "joint_limits":
-        n = lo.shape[-1]
-        return AsymmetricBarrier(k_a=torch.ones(n), k_b=torch.ones(n), lower=lo, upper=hi)
-    ka = torch.minimum(torch.tensor(cfg.k_a, dtype=torch.float64), (ref.q_r - lo).amin(0))
-    kb = torch.minimum(torch.tensor(cfg.k_b, dtype=torch.float64), (hi - ref.q_r).amin(0))
-    return AsymmetricBarrier(k_a=ka, k_b=kb)
-
-
-def make_compensator(cfg: NNConfig, ref: JointReference, robot=None) -> RBFCompensator:
-    """Per-joint networks with inputs normalised by their operating range along the reference.
-
-    With ``robot``, joint i adapts with Γ_i = ``cfg.gamma`` · s_i, the inertia scaling of
-    :func:`torch_hri.inner.defaults.adaptation_gain_scale` (1 for every Panda and UR5e joint).
-
-    offset = centre of q_r (q) and 0 (velocities); scale = half-range of q_r (q), max|q̇_r| (q̇ and α),
-    max|q̈_r| (α̇), each floored by ``scale_floor`` (α, α̇ differ from q̇_r, q̈_r only by feedback terms
-    that are small while tracking).
-    """
-    n = ref.q_r.shape[-1]
-    gamma = cfg.gamma if robot is None else scaled_gamma(cfg.gamma, robot)
-    if not cfg.normalise:
-        return RBFCompensator(n, layout=cfg.layout, centres=cfg.centres, grid_points=cfg.grid_points,
-                              variance=cfg.variance, gamma=gamma, sigma=cfg.sigma, leakage=cfg.leakage,
-                              adaptation=cfg.adaptation, lf_gain=cfg.lf_gain, lf_bandwidth=cfg.lf_bandwidth)
-    qr = ref.q_r
-    off_q = 0.5 * (qr.amax(0) + qr.amin(0))
-    fl = torch.tensor(cfg.scale_floor, dtype=torch.float64)
-    s_q = torch.maximum(0.5 * (qr.amax(0) - qr.amin(0)), fl[0].expand(n))
-    vmax = ref.qd_r.abs().amax(0)
-    s_v = torch.maximum(vmax, fl[1].expand(n))
-    s_a = torch.maximum(vmax, fl[2].expand(n))
-    s_ad = torch.maximum(ref.qdd_r.abs().amax(0), fl[3].expand(n))
-    if cfg.layout == "per_joint":
-        z = torch.zeros(n)
-        offset = torch.stack([off_q, z, z, z], -1).to(torch.float64)  # (n, 4)
-        scale = torch.stack([s_q, s_v, s_a, s_ad], -1)
-    else:
-        offset = torch.cat([off_q, torch.zeros(3 * n, dtype=torch.float64)])
-        scale = torch.cat([s_q, s_v, s_a, s_ad])
-    return RBFCompensator(n, layout=cfg.layout, centres=cfg.centres, grid_points=cfg.grid_points, variance=cfg.variance,
-                          offset=offset, scale=scale, gamma=gamma, sigma=cfg.sigma, leakage=cfg.leakage,
-                          adaptation=cfg.adaptation, lf_gain=cfg.lf_gain, lf_bandwidth=cfg.lf_bandwidth)
-
-
 def build_controllers(cfg: PandaTrackingConfig, panda, ref: JointReference, settings: LearnedSettings,
                       names: Sequence[str] | None = None, validate: bool = True) -> tuple[dict, AsymmetricBarrier]:
-    """Controllers by name, all wrapped to output the final torque before the plant's saturation.
+    """Controllers by name (resolved through :mod:`torch_hri.inner.registry`) and the barrier of ``settings``.
 
     ``panda``: the controllers' robot model (Panda or any SerialArm); ``cfg`` and ``settings`` must be
-    resolved for it (:func:`resolve_config`: no null per-joint values)."""
+    resolved for it (:func:`resolve_config`: no null per-joint values). The shipped controllers output
+    the final torque before the plant's saturation (the learned ones with nominal gravity added); a
+    plugin controller gets ``(panda, controller_options.<name>)`` and is run as it is. The config's
+    ``plugins`` are loaded first (a no-op when already loaded), so worker processes build the same set.
+    """
+    load_plugins(cfg.plugins)
     names = list(cfg.controllers if names is None else names)
+    options = resolve_controllers(names, "arm", cfg.controller_options)
     barrier = make_barrier(panda, settings.ablf, ref)
-    lim = panda.torque_limit
-    out = {}
-    for name in names:
-        if name == "pd":
-            out[name] = PDGravity(panda, K=cfg.pd.K, D=cfg.pd.D, torque_limit=lim, validate=validate)
-        elif name == "pid":
-            out[name] = PIDGravity(panda, K_I=cfg.pid.K_I, K=cfg.pd.K, D=cfg.pd.D, i_max=cfg.pid.i_max,
-                                   torque_limit=lim, validate=validate)
-        elif name == "adaptive_nn":
-            a = settings.adaptive_nn
-            comp = make_compensator(settings.nn, ref, panda)
-            inner = AdaptiveNNController(panda, comp, k_i=a.k, K2=a.K2, barrier=barrier, validate=validate)
-            out[name] = GravityCompensated(inner, panda)
-        elif name in ("ablf_nn", "ablf_no_nn"):
-            b = settings.ablf
-            comp = make_compensator(settings.nn, ref, panda) if name == "ablf_nn" else None
-            if b.t_max is None:
-                inner = ABLFController(panda, barrier, k_i=b.k_i, K2=b.K2, compensator=comp, pinv=b.pinv, eps=b.eps,
-                                       validate=validate)
-            else:  # the bounded virtual control for saturating torques (torch_hri.inner.bounded_ablf)
-                inner = BoundedABLFController(panda, barrier, k_i=b.k_i, K2=b.K2, compensator=comp, pinv=b.pinv,
-                                              eps=b.eps, t_max=b.t_max, freeze_above=b.freeze_above, validate=validate)
-            out[name] = GravityCompensated(inner, panda)
-        else:
-            raise ValueError(f"controller {name!r}: expected one of {CONTROLLERS + ('ablf_no_nn',)}")
-    return out, barrier
+    ctx = ControllerContext(robot=panda, dialect="arm", config=cfg, settings=settings, reference=ref, barrier=barrier,
+                            dt=float(ref.t[1] - ref.t[0]) if ref.t.shape[0] > 1 else 1e-3, validate=validate)
+    return {name: build_controller(name, ctx, options[name]) for name in names}, barrier
 
 
 def make_plant(cfg: PandaTrackingConfig, batch: int = 1, seed: int | None = None,
@@ -563,8 +494,8 @@ def run_experiment(cfg: PandaTrackingConfig, panda, out_arg, overwrite: bool, la
               f"saturation {m['torque_saturation_fraction']:.4f}", flush=True)
     other = {}
     other_name = "paper" if cfg.settings == "tuned" else "tuned"
-    if cfg.also_run_other_settings:
-        learned = [n for n in cfg.controllers if n in ("adaptive_nn", "ablf_nn")]
+    learned = [n for n in cfg.controllers if n in ("adaptive_nn", "ablf_nn")]
+    if cfg.also_run_other_settings and learned:
         octrls, obarrier = build_controllers(cfg, panda, ref, getattr(cfg, other_name), learned)
         for name, c in octrls.items():
             _, m = run_one(name, c, plant, ref, obarrier, cfg, writer, tag=f"{other_name}/{name}")

@@ -319,7 +319,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     ref = task.joint_reference(torch.arange(T, dtype=torch.float64) * plant.dt)
     m = cfg.ablf.bound_margin
     # eq. 39: time-varying bounds that keep q inside the joint limits minus a margin (as the Panda tracking benchmark)
-    barrier = AsymmetricBarrier(k_a=torch.ones(7), k_b=torch.ones(7), lower=panda.q_min + m, upper=panda.q_max - m)
+    barrier = AsymmetricBarrier.from_joint_limits(panda.q_min, panda.q_max, m)
     ctrls = {name: build_controller(name, cfg, panda, barrier, args.checkpoint) for name in cfg.controllers}
     writer = None
     if cfg.output.tensorboard:

@@ -28,6 +28,7 @@ import torch
 
 from torch_hri.cli import ArgumentParser
 from torch_hri.config import add_config_arguments, config_from_args, to_dict
+from torch_hri.inner.registry import resolve_controllers
 from torch_hri.inner.config import InnerLoopConfig, build_arm, build_barrier, build_controller, build_controllers, torch_dtype
 from torch_hri.runs import add_output_arguments, prepare_run_dir, provenance
 from torch_hri.shards import add_backend_arguments, check_backend_arguments
@@ -333,7 +334,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         RuntimeError: if a trial shard raised as a whole (the finished shards are kept).
     """
     ap = ArgumentParser(prog=prog or "python -m eval.inner_loop", description=__doc__.split("\n")[0])
-    add_config_arguments(ap)
+    add_config_arguments(ap, plugins=True)
     add_output_arguments(ap)
     ap.add_argument("--trials", type=int, default=0, help="also run N randomized trials (0 = none)")
     ap.add_argument("--trials-t-final", type=float, default=None, help="horizon of each trial [s] (default sim.t_final)")
@@ -346,6 +347,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         raise ValueError(f"--trials: must be >= 0, got {args.trials}")
     check_backend_arguments(args)
     cfg = config_from_args(InnerLoopConfig, args)
+    resolve_controllers(cfg.controllers, "two_link", cfg.controller_options)  # before --out is touched
     # with --trials the directory resumes its own shards; the scenario itself is cheap and rerun
     out = prepare_run_dir(args.out, args.overwrite, resumable=args.trials > 0, extra_records=("trials.json", "shards"))
     prov = provenance(to_dict(cfg), "inner eval")

@@ -41,7 +41,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         SimulationDiverged: if a controller drives the plant unstable.
     """
     parser = ArgumentParser(prog=prog or "python -m eval.panda_tracking", description=__doc__.splitlines()[0])
-    add_config_arguments(parser, default_config=None)
+    add_config_arguments(parser, default_config=None, plugins=True)
     add_output_arguments(parser)
     args = parser.parse_args(argv)
     cfg = config_from_args(PandaTrackingConfig, args)

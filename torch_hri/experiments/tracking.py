@@ -31,7 +31,8 @@ import sys
 from typing import Sequence
 
 from torch_hri.cli import ArgumentParser
-from torch_hri.config import add_config_arguments, apply_overrides, config_from_args
+from torch_hri.config import add_config_arguments, apply_overrides, config_from_args, with_plugins
+from torch_hri.resources import resolve_asset
 from torch_hri.robots.serial_arm import SerialArm
 from torch_hri.runs import add_output_arguments
 
@@ -60,15 +61,15 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     parser.add_argument("--robot", required=True, help="MJCF file of the arm (hinge joints, an actuator per joint)")
     parser.add_argument("--tcp", default=None, help="TCP site (or body) name; default: site 'tcp', "
                         "else 'attachment_site', else the last body")
-    add_config_arguments(parser, default_config=None)
+    add_config_arguments(parser, default_config=None, plugins=True)
     add_output_arguments(parser)
     args = parser.parse_args(argv)
     if args.config is None:
-        cfg = apply_overrides(robot_agnostic_config(), args.overrides)
+        cfg = with_plugins(apply_overrides(robot_agnostic_config(), args.overrides), args)
     else:
         cfg = config_from_args(PandaTrackingConfig, args)
     cfg.validate()
-    robot = SerialArm.from_file(args.robot, tcp=args.tcp)
+    robot = SerialArm.from_file(resolve_asset(args.robot), tcp=args.tcp)
     if robot.xml is None:
         raise ValueError(f"--robot: '{args.robot}' is a URDF, which gives the model but no actuators to simulate; "
                          f"eval.tracking needs an MJCF file with one actuator per joint")

@@ -58,9 +58,7 @@ def build_inner(cfg: HRIDemoConfig, panda, validate: bool = False, dt: float = 1
     """
     ic = cfg.inner
     n = panda.n_dof
-    lo = panda.q_min + ic.bound_margin
-    hi = panda.q_max - ic.bound_margin
-    barrier = AsymmetricBarrier(k_a=torch.ones(n), k_b=torch.ones(n), lower=lo, upper=hi)
+    barrier = AsymmetricBarrier.from_joint_limits(panda.q_min, panda.q_max, ic.bound_margin)
     s = torch.tensor(ic.nn_scale, dtype=torch.float64)
     z = torch.zeros(n, dtype=torch.float64)
     offset = torch.stack([panda.q_home.to(torch.float64), z, z, z], -1)

@@ -88,6 +88,32 @@ class AsymmetricBarrier(nn.Module):
             self.lower = None
             self.upper = None
 
+    @classmethod
+    def constant(cls, k_a, k_b, p: int = 1, dtype: torch.dtype = torch.float64) -> "AsymmetricBarrier":
+        """Constant bounds ``−k_a < z1 < k_b`` (eq. 39 with fixed κ): ``k_a, k_b``: (n,) [rad], > 0.
+
+        Every argument is used; the plain constructor also takes joint limits, under which ``k_a``/``k_b``
+        would be unused, so configs build their barrier through this or :meth:`from_joint_limits`.
+        """
+        ka = torch.as_tensor(k_a, dtype=dtype)
+        return cls(ka, k_b, p, dtype=dtype, n_dof=ka.numel() if ka.dim() == 0 else None)
+
+    @classmethod
+    def from_joint_limits(cls, q_min, q_max, margin: float = 0.0, p: int = 1,
+                          dtype: torch.dtype = torch.float64) -> "AsymmetricBarrier":
+        """The time-varying bounds of eq. 39 from joint limits: ``k_a = q_r − (q_min + margin)``,
+        ``k_b = (q_max − margin) − q_r``, so q stays ``margin`` rad inside ``[q_min, q_max]`` ((n,) each).
+
+        Raises ValueError for a negative margin or limits that the margin leaves empty.
+        """
+        if not margin >= 0:
+            raise ValueError(f"margin: must be >= 0, got {margin}")
+        lo = torch.as_tensor(q_min, dtype=dtype) + margin
+        hi = torch.as_tensor(q_max, dtype=dtype) - margin
+        n = lo.shape[-1]
+        # k_a, k_b are not read with time-varying bounds: ones only give the buffers their shape
+        return cls(torch.ones(n, dtype=dtype), torch.ones(n, dtype=dtype), p, lo, hi, dtype=dtype)
+
     def bounds(self, q_r: Optional[torch.Tensor] = None) -> Tuple[torch.Tensor, torch.Tensor]:
         """(k_a, k_b): (n,) for constant bounds, (..., n) from ``q_r: (..., n)`` when time-varying."""
         # written on the Optional limits rather than ``time_varying`` so that TorchScript resolves the

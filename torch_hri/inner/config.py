@@ -15,7 +15,9 @@ import torch
 
 from ..robots.two_link import TABLE_I, TwoLinkArm
 from .barrier import AsymmetricBarrier
-from .controllers import ABLFController, AdaptiveNNController, InnerController, ModelBasedABLF, PDController
+from .controllers import InnerController
+from .registry import ControllerContext, load_plugins, resolve_controllers
+from .registry import build_controller as registry_build
 from .rbf import RBFCompensator
 
 __all__ = [
@@ -35,7 +37,8 @@ __all__ = [
     "torch_dtype",
 ]
 
-#: Whitelisted controller names (result.json keys). "ablf_frozen_nn" uses a frozen network.
+#: The shipped controller names of the two-link dialect (result.json keys); "ablf_frozen_nn" uses a frozen
+#: network. Any registered controller may be listed too (torch_hri.inner.registry).
 CONTROLLER_NAMES = ("pd", "adaptive_nn", "ablf_nn", "ablf_no_nn", "model_based", "ablf_frozen_nn")
 
 
@@ -116,6 +119,9 @@ class InnerLoopConfig:
     pd: PDConfig = field(default_factory=PDConfig)
     adaptive_nn: AdaptiveNNConfig = field(default_factory=AdaptiveNNConfig)
     controllers: list[str] = field(default_factory=lambda: ["pd", "adaptive_nn", "ablf_nn", "ablf_no_nn", "model_based"])
+    # options of registered controllers that take them, {name: {key: value}} (torch_hri.inner.registry)
+    controller_options: dict = field(default_factory=dict)
+    plugins: list[str] = field(default_factory=list)  # plugin files (--plugin FILE.py) defining controllers
     seed: int = 0
     dtype: str = "float64"
     tb_every: int = 10  # TensorBoard scalar every N control steps
@@ -172,23 +178,14 @@ def build_compensator(cfg: InnerLoopConfig, n_dof: int = 2, adapt: bool = True) 
 
 
 def build_controller(name: str, cfg: InnerLoopConfig, robot, oracle_model=None) -> InnerController:
-    """One controller by whitelisted name; ``oracle_model`` is the true dynamics for "model_based"."""
-    dt = torch_dtype(cfg.dtype)
-    a = cfg.ablf
-    bar = build_barrier(cfg)
-    lim = a.torque_limit
-    if name == "pd":
-        return PDController(robot, cfg.pd.Kp, cfg.pd.Kd, barrier=bar, torque_limit=lim, dtype=dt)
-    if name == "adaptive_nn":
-        return AdaptiveNNController(robot, build_compensator(cfg, robot.n_dof), cfg.adaptive_nn.k,
-                                    cfg.adaptive_nn.K2, barrier=bar, torque_limit=lim, dtype=dt)
-    if name in ("ablf_nn", "ablf_no_nn", "ablf_frozen_nn"):
-        comp = None if name == "ablf_no_nn" else build_compensator(cfg, robot.n_dof, adapt=name == "ablf_nn")
-        return ABLFController(robot, bar, a.k_i, a.K2, comp, a.pinv, a.eps, lim, dtype=dt)
-    if name == "model_based":
-        return ModelBasedABLF(oracle_model if oracle_model is not None else robot, bar, a.k_i, a.K2, a.pinv, a.eps,
-                              torque_limit=lim, dtype=dt)
-    raise ValueError(f"controllers: unknown controller {name!r}; valid: {', '.join(CONTROLLER_NAMES)}")
+    """One registered controller by name (:mod:`torch_hri.inner.registry`, two-link dialect) for ``robot``;
+    ``oracle_model`` is the true dynamics for "model_based"; a plugin controller gets
+    ``controller_options.<name>``. The config's ``plugins`` are loaded first."""
+    load_plugins(cfg.plugins)
+    options = resolve_controllers([name], "two_link", cfg.controller_options)
+    ctx = ControllerContext(robot=robot, dialect="two_link", config=cfg, barrier=build_barrier(cfg), dt=cfg.sim.dt,
+                            oracle_model=oracle_model)
+    return registry_build(name, ctx, options[name])
 
 
 def build_controllers(cfg: InnerLoopConfig, robot, oracle_model=None) -> Dict[str, InnerController]:
@@ -198,13 +195,9 @@ def build_controllers(cfg: InnerLoopConfig, robot, oracle_model=None) -> Dict[st
     "model_based"). Each adaptive controller gets its own compensator, so they do not share weights.
 
     Raises:
-        ValueError: for a name not in :data:`CONTROLLER_NAMES` or a name listed twice (before anything is built).
+        ValueError: for a name not registered for the two-link dialect, a name listed twice, or bad
+            ``controller_options`` (before anything is built).
     """
-    seen = set()
-    for n in cfg.controllers:
-        if n not in CONTROLLER_NAMES:
-            raise ValueError(f"controllers: unknown controller {n!r}; valid: {', '.join(CONTROLLER_NAMES)}")
-        if n in seen:
-            raise ValueError(f"controllers: {n!r} listed twice")
-        seen.add(n)
+    load_plugins(cfg.plugins)
+    resolve_controllers(cfg.controllers, "two_link", cfg.controller_options)
     return {n: build_controller(n, cfg, robot, oracle_model) for n in cfg.controllers}

@@ -41,7 +41,7 @@ from torch import Tensor, nn
 from ..validation import check_finite, check_tensor
 from .rbf import RBFCompensator
 
-__all__ = ["ControlModule", "ControlDiag", "diag_with", "DIAG_FIELDS"]
+__all__ = ["ControlModule", "ControlDiag", "diag_with", "tracking_diag", "DIAG_FIELDS"]
 
 
 class ControlDiag(NamedTuple):
@@ -91,6 +91,15 @@ def diag_with(d: ControlDiag, gravity: Optional[Tensor] = None, feedforward: Opt
         d.z1, d.z2, d.alpha, d.alpha_dot, d.nn_out, d.tau_clipped, d.V1, d.margin, d.inside, d.S, d.model_terms,
         d.gravity if gravity is None else gravity, d.feedforward if feedforward is None else feedforward, d.integral,
     )
+
+
+def tracking_diag(z1: Tensor, z2: Tensor, alpha: Tensor, alpha_dot: Tensor,
+                  tau_clipped: Optional[Tensor] = None) -> ControlDiag:
+    """The diagnostics of a law without a network or barrier: ``z1 = q − q_r``, ``z2``, ``α``, ``α̇`` as
+    given (a PD-type law: ``z2 = q̇ − q̇_r``, ``α = q̇_r``, ``α̇ = q̈_r``), ``nn_out`` zeros, and
+    ``tau_clipped`` zeros unless given. Shapes ``(*B, n)`` (``alpha``, ``alpha_dot`` may broadcast)."""
+    zeros = torch.zeros_like(z1)
+    return ControlDiag(z1, z2, alpha, alpha_dot, zeros, zeros if tau_clipped is None else tau_clipped)
 
 
 class ControlModule(nn.Module):

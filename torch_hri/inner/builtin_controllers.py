@@ -1,0 +1,157 @@
+"""The shipped controllers, registered in :mod:`torch_hri.inner.registry` with one builder per dialect.
+
+``"arm"`` (``panda tracking``, ``tracking --robot``, ``panda trials``): the sections of
+:class:`~torch_hri.experiments.arm_tracking.PandaTrackingConfig` (``pd``, ``pid``, and the learned
+settings block ``tuned``/``paper`` with ``ablf``, ``adaptive_nn``, ``nn``); every learned controller
+gets the nominal gravity compensation the real robot adds in torque mode
+(:class:`~torch_hri.inner.baselines.GravityCompensated`).
+
+``"two_link"`` (``inner eval``, ``inner train``, the 2-DOF benchmark): the sections of
+:class:`~torch_hri.inner.config.InnerLoopConfig` (``ablf``, ``nn``, ``pd``, ``adaptive_nn``).
+
+Also here: the arm dialect's barrier and network from a config section and the task's reference
+(:func:`make_barrier`, :func:`make_compensator`), shared by every arm command.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .barrier import AsymmetricBarrier
+from .baselines import GravityCompensated, PDGravity, PIDGravity
+from .bounded_ablf import BoundedABLFController
+from .controllers import ABLFController, AdaptiveNNController, ModelBasedABLF, PDController
+from .defaults import scaled_gamma
+from .rbf import RBFCompensator
+from .registry import ControllerContext, _register_builtin
+
+__all__ = ["make_barrier", "make_compensator"]
+
+
+# ------------------------------------------------------------------------------------------ arm dialect
+
+
+def make_barrier(robot, cfg, ref) -> AsymmetricBarrier:
+    """The ABLF constraint set −k_a < z1 < k_b for the robot's n joints from an arm ``ablf:`` section.
+
+    ``cfg.bounds == "joint_limits"``: the time-varying bounds of eq. (39) from the joint limits less
+    ``bound_margin`` (:meth:`AsymmetricBarrier.from_joint_limits`). ``"constant"``: ``k_a``, ``k_b``
+    [rad] (resolved: no nulls), each shrunk to the smallest distance from ``ref.q_r`` (T, n) to the
+    margined limits along the task (:meth:`AsymmetricBarrier.constant`).
+    """
+    if cfg.bounds == "joint_limits":
+        return AsymmetricBarrier.from_joint_limits(robot.q_min, robot.q_max, cfg.bound_margin)
+    lo = robot.q_min + cfg.bound_margin
+    hi = robot.q_max - cfg.bound_margin
+    ka = torch.minimum(torch.tensor(cfg.k_a, dtype=torch.float64), (ref.q_r - lo).amin(0))
+    kb = torch.minimum(torch.tensor(cfg.k_b, dtype=torch.float64), (hi - ref.q_r).amin(0))
+    return AsymmetricBarrier.constant(ka, kb)
+
+
+def make_compensator(cfg, ref, robot=None) -> RBFCompensator:
+    """Per-joint networks with inputs normalised by their operating range along the reference (arm ``nn:``).
+
+    With ``robot``, joint i adapts with Γ_i = ``cfg.gamma`` · s_i, the inertia scaling of
+    :func:`torch_hri.inner.defaults.adaptation_gain_scale` (1 for every Panda and UR5e joint).
+
+    offset = centre of q_r (q) and 0 (velocities); scale = half-range of q_r (q), max|q̇_r| (q̇ and α),
+    max|q̈_r| (α̇), each floored by ``scale_floor`` (α, α̇ differ from q̇_r, q̈_r only by feedback terms
+    that are small while tracking). ``ref.q_r, ref.qd_r, ref.qdd_r``: (T, n).
+    """
+    n = ref.q_r.shape[-1]
+    gamma = cfg.gamma if robot is None else scaled_gamma(cfg.gamma, robot)
+    if not cfg.normalise:
+        return RBFCompensator(n, layout=cfg.layout, centres=cfg.centres, grid_points=cfg.grid_points,
+                              variance=cfg.variance, gamma=gamma, sigma=cfg.sigma, leakage=cfg.leakage,
+                              adaptation=cfg.adaptation, lf_gain=cfg.lf_gain, lf_bandwidth=cfg.lf_bandwidth)
+    qr = ref.q_r
+    off_q = 0.5 * (qr.amax(0) + qr.amin(0))
+    fl = torch.tensor(cfg.scale_floor, dtype=torch.float64)
+    s_q = torch.maximum(0.5 * (qr.amax(0) - qr.amin(0)), fl[0].expand(n))
+    vmax = ref.qd_r.abs().amax(0)
+    s_v = torch.maximum(vmax, fl[1].expand(n))
+    s_a = torch.maximum(vmax, fl[2].expand(n))
+    s_ad = torch.maximum(ref.qdd_r.abs().amax(0), fl[3].expand(n))
+    if cfg.layout == "per_joint":
+        z = torch.zeros(n)
+        offset = torch.stack([off_q, z, z, z], -1).to(torch.float64)  # (n, 4)
+        scale = torch.stack([s_q, s_v, s_a, s_ad], -1)
+    else:
+        offset = torch.cat([off_q, torch.zeros(3 * n, dtype=torch.float64)])
+        scale = torch.cat([s_q, s_v, s_a, s_ad])
+    return RBFCompensator(n, layout=cfg.layout, centres=cfg.centres, grid_points=cfg.grid_points, variance=cfg.variance,
+                          offset=offset, scale=scale, gamma=gamma, sigma=cfg.sigma, leakage=cfg.leakage,
+                          adaptation=cfg.adaptation, lf_gain=cfg.lf_gain, lf_bandwidth=cfg.lf_bandwidth)
+
+
+def _arm_pd(ctx: ControllerContext, _):
+    c = ctx.config
+    return PDGravity(ctx.robot, K=c.pd.K, D=c.pd.D, torque_limit=ctx.robot.torque_limit, validate=ctx.validate)
+
+
+def _arm_pid(ctx: ControllerContext, _):
+    c = ctx.config
+    return PIDGravity(ctx.robot, K_I=c.pid.K_I, K=c.pd.K, D=c.pd.D, i_max=c.pid.i_max,
+                      torque_limit=ctx.robot.torque_limit, validate=ctx.validate)
+
+
+def _arm_adaptive_nn(ctx: ControllerContext, _):
+    s, robot = ctx.settings, ctx.robot
+    comp = make_compensator(s.nn, ctx.reference, robot)
+    inner = AdaptiveNNController(robot, comp, k_i=s.adaptive_nn.k, K2=s.adaptive_nn.K2, barrier=ctx.barrier,
+                                 validate=ctx.validate)
+    return GravityCompensated(inner, robot)
+
+
+def _arm_ablf(network: bool):
+    def build(ctx: ControllerContext, _):
+        b, robot = ctx.settings.ablf, ctx.robot
+        comp = make_compensator(ctx.settings.nn, ctx.reference, robot) if network else None
+        if b.t_max is None:
+            inner = ABLFController(robot, ctx.barrier, k_i=b.k_i, K2=b.K2, compensator=comp, pinv=b.pinv, eps=b.eps,
+                                   validate=ctx.validate)
+        else:  # the bounded virtual control for saturating torques (torch_hri.inner.bounded_ablf)
+            inner = BoundedABLFController(robot, ctx.barrier, k_i=b.k_i, K2=b.K2, compensator=comp, pinv=b.pinv,
+                                          eps=b.eps, t_max=b.t_max, freeze_above=b.freeze_above, validate=ctx.validate)
+        return GravityCompensated(inner, robot)
+
+    return build
+
+
+# ------------------------------------------------------------------------------------------ two-link dialect
+
+
+def _two_link(name: str):
+    def build(ctx: ControllerContext, _):
+        from .config import build_compensator, torch_dtype
+
+        cfg, robot = ctx.config, ctx.robot
+        dt = torch_dtype(cfg.dtype)
+        a, bar, lim = cfg.ablf, ctx.barrier, cfg.ablf.torque_limit
+        if name == "pd":
+            return PDController(robot, cfg.pd.Kp, cfg.pd.Kd, barrier=bar, torque_limit=lim, dtype=dt)
+        if name == "adaptive_nn":
+            return AdaptiveNNController(robot, build_compensator(cfg, robot.n_dof), cfg.adaptive_nn.k,
+                                        cfg.adaptive_nn.K2, barrier=bar, torque_limit=lim, dtype=dt)
+        if name == "model_based":
+            oracle = ctx.oracle_model if ctx.oracle_model is not None else robot
+            return ModelBasedABLF(oracle, bar, a.k_i, a.K2, a.pinv, a.eps, torque_limit=lim, dtype=dt)
+        comp = None if name == "ablf_no_nn" else build_compensator(cfg, robot.n_dof, adapt=name == "ablf_nn")
+        return ABLFController(robot, bar, a.k_i, a.K2, comp, a.pinv, a.eps, lim, dtype=dt)
+
+    return build
+
+
+_register_builtin("pd", {"arm": _arm_pd, "two_link": _two_link("pd")},
+                  "PD (+ nominal gravity on the arms): the franka_ros joint-impedance baseline")
+_register_builtin("pid", {"arm": _arm_pid}, "PID + nominal gravity, with a clamped integral")
+_register_builtin("adaptive_nn", {"arm": _arm_adaptive_nn, "two_link": _two_link("adaptive_nn")},
+                  "the adaptive NN controller without a barrier (the paper's ref. [33])")
+_register_builtin("ablf_nn", {"arm": _arm_ablf(True), "two_link": _two_link("ablf_nn")},
+                  "the paper's ABLF + adaptive RBF network (eq. 46)")
+_register_builtin("ablf_no_nn", {"arm": _arm_ablf(False), "two_link": _two_link("ablf_no_nn")},
+                  "the ABLF law without its network (ablation)")
+_register_builtin("model_based", {"two_link": _two_link("model_based")},
+                  "the model-based ABLF oracle on the true dynamics (eq. 44)")
+_register_builtin("ablf_frozen_nn", {"two_link": _two_link("ablf_frozen_nn")},
+                  "ABLF + a network that does not adapt")
