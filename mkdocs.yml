@@ -58,6 +58,13 @@ plugins:
 
 nav:
   - Home: index.md
+  - Start here:
+      - Install and run: install.md
+      - Architecture: architecture.md
+      - Your own controller: extending.md
+      - Results: results.md
+      - Benchmarks: benchmarks.md
+      - Testing: testing.md
   - Topics:
       - Outer loop (OPFB): outer_loop.md
       - Inner loop (ABLF + RBFNN): inner_loop.md
