@@ -19,6 +19,8 @@ from torch_hri.inner import (
     PDController,
     RBFCompensator,
 )
+from torch_hri.inner import registry
+from torch_hri.inner.bounded_ablf import BoundedABLFController
 from torch_hri.inner.computed_torque import NominalComputedTorque
 from torch_hri.learning.pretrained import PretrainedRBF
 from torch_hri.memo import memo_clear
@@ -101,12 +103,14 @@ CONTROLLERS = {
                                                  compensator=RBFCompensator(N, inputs="state", scale=1.5, gamma=20.0)),
     "ablf_no_nn": lambda arm: ABLFController(arm, _barrier(time_varying=True), k_i=5.0, K2=2.0, pinv="substitute"),
     "model_based": lambda arm: ModelBasedABLF(arm, _barrier(), k_i=5.0, K2=2.0, include_s=True),
+    "bounded_ablf": lambda arm: BoundedABLFController(arm, _barrier(), k_i=5.0, K2=2.0, compensator=_net(),
+                                                      t_max=[0.5, 0.4, 0.3], freeze_above=1.0),
     "nominal_ct": lambda arm: NominalComputedTorque(arm, K, Dg, torque_limit=[5.0, 4.0, 3.0]),
     "nominal_ct_frozen_nn": lambda arm: NominalComputedTorque(arm, K, Dg, residual=_residual()),
     "nominal_feedforward": lambda arm: NominalFeedforward(
         GravityCompensated(ABLFController(arm, _barrier(), k_i=5.0, K2=2.0, compensator=_net()), arm), arm),
 }
-STATEFUL = {"pid_gravity", "adaptive_nn", "ablf_nn", "ablf_nn_single", "nominal_feedforward"}
+STATEFUL = {"pid_gravity", "adaptive_nn", "ablf_nn", "ablf_nn_single", "bounded_ablf", "nominal_feedforward"}
 
 
 @pytest.fixture(scope="module")
@@ -338,3 +342,102 @@ def test_torch_export_sees_plain_tensor_code():
     tau, d = ep.module()(*x)
     torch.testing.assert_close(tau, c(*x)[0], rtol=0, atol=1e-12)
     assert isinstance(d, ControlDiag)
+
+
+# ------------------------------------------------------------------------------------------ the registry
+# Every registered controller (the shipped ones and docs/extending.md's plugin) is built through the
+# registry, as the commands build it, and held to the contract: no class can be left off a hand list.
+
+
+def _load_docs_plugin() -> None:
+    import re
+    import tempfile
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "extending.md").read_text()
+    path = Path(tempfile.mkdtemp(prefix="torch_hri_plugin_")) / "my_laws.py"
+    path.write_text(re.findall(r"```python\n(.*?)```", doc, re.S)[0])
+    registry.load_plugins([str(path)])
+
+
+_load_docs_plugin()
+REGISTERED = registry.controller_names()
+
+
+class LimitedFakeArm(FakeArm):
+    """The fake arm with the limits the arm builders read (q_min, q_max, q_home, torque_limit)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.register_buffer("q_min", torch.tensor([-2.5, -2.0, -2.2], dtype=D))
+        self.register_buffer("q_max", torch.tensor([2.5, 2.1, 2.2], dtype=D))
+        self.register_buffer("q_home", torch.tensor([0.2, 0.4, -0.3], dtype=D))
+        self.register_buffer("torque_limit", torch.tensor([20.0, 15.0, 10.0], dtype=D))
+
+
+def _arm_context(arm: LimitedFakeArm) -> registry.ControllerContext:
+    """An arm-dialect context for the 3-joint fake: the shipped config with 3-joint values, the tuned
+    settings with the bounded virtual control on (so BoundedABLFController is what ablf_nn builds)."""
+    from types import SimpleNamespace
+
+    from torch_hri.experiments.arm_tracking import PandaTrackingConfig, make_barrier
+
+    cfg = PandaTrackingConfig()
+    cfg.pd.K, cfg.pd.D, cfg.pid.K_I = list(K), list(Dg), [20.0, 10.0, 5.0]
+    for st in (cfg.tuned, cfg.paper):
+        st.ablf.k_i, st.ablf.K2 = [5.0] * N, [2.0] * N
+        st.adaptive_nn.k, st.adaptive_nn.K2 = [5.0] * N, [2.0] * N
+    cfg.tuned.ablf.t_max, cfg.tuned.ablf.freeze_above = 0.5, 1.0
+    t = torch.arange(200, dtype=D) * 1e-3
+    w = torch.tensor([1.0, 2.0, 3.0], dtype=D)
+    q_r = arm.q_home + 0.2 * torch.sin(t[:, None] * w)
+    ref = SimpleNamespace(t=t, q_r=q_r, qd_r=0.2 * w * torch.cos(t[:, None] * w),
+                          qdd_r=-0.2 * w**2 * torch.sin(t[:, None] * w))
+    return registry.ControllerContext(robot=arm, dialect="arm", config=cfg, settings=cfg.tuned, reference=ref,
+                                      barrier=make_barrier(arm, cfg.tuned.ablf, ref), dt=1e-3)
+
+
+def _two_link_context() -> registry.ControllerContext:
+    from torch_hri.inner.config import InnerLoopConfig, build_arm, build_barrier
+
+    cfg = InnerLoopConfig()
+    arm = build_arm(cfg)
+    return registry.ControllerContext(robot=arm, dialect="two_link", config=cfg, barrier=build_barrier(cfg), dt=1e-3,
+                                      oracle_model=arm)
+
+
+def test_the_registry_holds_the_shipped_controllers_and_the_docs_plugin():
+    for name in ("pd", "pid", "adaptive_nn", "ablf_nn", "ablf_no_nn", "model_based", "ablf_frozen_nn", "my_pd"):
+        assert name in REGISTERED
+
+
+@pytest.mark.parametrize("dialect", registry.DIALECTS)
+@pytest.mark.parametrize("name", REGISTERED)
+def test_every_registered_controller_keeps_the_contract(name, dialect):
+    spec = registry.controller_spec(name)
+    if not spec.supports(dialect):
+        pytest.skip(f"{name} is not built in the {dialect} dialect")
+    ctx = _arm_context(LimitedFakeArm()) if dialect == "arm" else _two_link_context()
+    n = ctx.robot.n_dof
+    build = lambda: registry.build_controller(name, ctx)  # noqa: E731
+    ctrl = build()
+    assert isinstance(ctrl, ControlModule) and ctrl.n_dof == n
+    q, qd, q_r, qd_r, qdd_r, f = _inputs(B=(4,), n=n, m=ctx.robot.force_dim, zmax=0.3)
+    ctrl.reset([4])
+    tau, diag = ctrl(q, qd, q_r, qd_r, qdd_r, f)
+    assert isinstance(diag, ControlDiag)
+    assert tau.shape == (4, n) and tau.dtype == D and bool(torch.isfinite(tau).all())
+    torch.testing.assert_close(diag.z1, q - q_r, rtol=0, atol=0)
+    for field in ("z2", "alpha", "alpha_dot", "nn_out", "tau_clipped"):
+        assert torch.broadcast_shapes(getattr(diag, field).shape, (4, n)) == (4, n), field
+    # one robot of the batch alone gives that robot's torque (no coupling across the batch)
+    other = build()
+    other.reset([1])
+    tau1, _ = other(q[1:2], qd[1:2], q_r[1:2], qd_r[1:2], qdd_r[1:2], f[1:2])
+    torch.testing.assert_close(tau1, tau[1:2], rtol=1e-12, atol=1e-12)
+    # adapt with forward's diag, then reset: a fresh controller's torque again
+    ctrl.adapt(diag, 1e-3)
+    tau2, _ = ctrl(q, qd, q_r, qd_r, qdd_r, f)
+    assert bool(torch.isfinite(tau2).all())
+    ctrl.reset([4])
+    torch.testing.assert_close(ctrl(q, qd, q_r, qd_r, qdd_r, f)[0], tau, rtol=0, atol=0)

@@ -99,10 +99,12 @@ class PDGravity(ControlModule):
 class PIDGravity(PDGravity):
     """PD + gravity compensation − K_I ∫(q − q_r) dt with conditional integration and a clamp.
 
+    The other arguments are those of :class:`PDGravity`. The integral is per-robot state
+    ``(*batch, n)``, reported as ``diag.integral`` (its value before this step's ``adapt``).
+
     Args:
-        K_I: (n,) integral gains (N·m/(rad·s)). i_max: (n,) or scalar clamp on |∫z1| (rad·s).
-        Other arguments as :class:`PDGravity`. The integral is per-robot state ``(*batch, n)``,
-        reported as ``diag.integral`` (its value before this step's ``adapt``).
+        K_I: (n,) integral gains (N·m/(rad·s)).
+        i_max: (n,) or scalar clamp on |∫z1| (rad·s).
     """
 
     def __init__(self, model: DynamicModel, K_I, K=FRANKA_K, D=FRANKA_D, i_max=0.05, torque_limit=None,
