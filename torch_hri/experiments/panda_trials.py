@@ -37,6 +37,7 @@ from torch_hri.cli import ArgumentParser
 from torch_hri.config import add_config_arguments, config_from_args, from_dict, to_dict
 from torch_hri.runs import add_output_arguments, prepare_run_dir, provenance
 from torch_hri.io import atomic_write_json
+from torch_hri.inner.registry import resolve_controllers
 from torch_hri.robots.panda import Panda
 from torch_hri.shards import Shard, ShardStore, add_backend_arguments, check_backend_arguments, plan_shards, run_shards, study_key
 from torch_hri.sim import MujocoPlant, SimulationDiverged
@@ -246,12 +247,13 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         ConfigError: for a bad config file, key or value.
     """
     parser = ArgumentParser(prog=prog or "python -m eval.panda_trials", description=__doc__.splitlines()[0])
-    add_config_arguments(parser, default_config=None)
+    add_config_arguments(parser, default_config=None, plugins=True)
     add_output_arguments(parser)
     parser.add_argument("--trials", type=int, default=100)
     add_backend_arguments(parser, 50, "trials per shard (robots per batched plant)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--controller", default="ablf_nn", choices=["ablf_nn", "adaptive_nn", "pd", "pid"])
+    parser.add_argument("--controller", default="ablf_nn",
+                        help="a registered controller name (ablf_nn, adaptive_nn, pd, pid, or a --plugin's)")
     parser.add_argument("--init-fraction", type=float, default=0.2, help="ρ: z1(0) in (−ρ k_a, ρ k_b)")
     parser.add_argument("--force-max", type=float, default=5.0, help="N, max force amplitude per axis")
     args = parser.parse_args(argv)
@@ -264,6 +266,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     check_backend_arguments(args)
     cfg = config_from_args(PandaTrackingConfig, args)
     cfg.validate()
+    resolve_controllers([args.controller], "arm", cfg.controller_options, key="--controller")
     out = prepare_run_dir(args.out, args.overwrite, resumable=True,
                           extra_records=("trials.json", "trials_partial.json", "shards"))
     prov = provenance(to_dict(cfg), "panda trials")
