@@ -30,8 +30,6 @@ paper:
   ablf:
     k_i: [50, 50, 50, 50, 50, 50, 50]      # not given in Sec. 5: the 2-DOF value
     K2: [10, 10, 10, 10, 10, 10, 10]
-    k_a: [1.2, 1.2, 1.5, 2.0, 2.0, 2.0, 1.8]  # printed negative; positive per docs/paper_notes.md
-    k_b: [2.0, 2.0, 2.0, 3.0, 2.0, 2.6, 1.5]
     bounds: joint_limits
     bound_margin: 0.05
   adaptive_nn:
@@ -49,8 +47,6 @@ tuned:   # ours: 4x the paper's K2, k_i = 10 (a 1 ms delay and libfranka's filte
   ablf:
     k_i: [10, 10, 10, 10, 10, 10, 10]
     K2: [40, 40, 40, 40, 40, 40, 40]
-    k_a: [1.2, 1.2, 1.5, 2.0, 2.0, 2.0, 1.8]
-    k_b: [2.0, 2.0, 2.0, 3.0, 2.0, 2.6, 1.5]
     bounds: joint_limits
     bound_margin: 0.05
     t_max: 1.0            # |alpha - qd_r| <= 1 rad/s: with |qd_r| <= 0.5 the virtual control stays below the 2.175 rad/s limit

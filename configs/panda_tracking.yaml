@@ -27,8 +27,8 @@ paper:
   ablf:
     k_i: [50, 50, 50, 50, 50, 50, 50]      # not given in Sec. 5: the 2-DOF value
     K2: [10, 10, 10, 10, 10, 10, 10]
-    k_a: [1.2, 1.2, 1.5, 2.0, 2.0, 2.0, 1.8]  # printed negative; positive per docs/paper_notes.md
-    k_b: [2.0, 2.0, 2.0, 3.0, 2.0, 2.6, 1.5]
+    # k_a, k_b: only with bounds: constant; the paper's Sec. 5 values are k_a [1.2, 1.2, 1.5, 2.0, 2.0, 2.0, 1.8]
+    # (printed negative; positive per docs/paper_notes.md), k_b [2.0, 2.0, 2.0, 3.0, 2.0, 2.6, 1.5]
     bounds: joint_limits
     bound_margin: 0.05
   adaptive_nn:
@@ -46,8 +46,6 @@ tuned:   # ours: 4x the paper's K2, k_i = 10 (a 1 ms delay and libfranka's filte
   ablf:
     k_i: [10, 10, 10, 10, 10, 10, 10]
     K2: [40, 40, 40, 40, 40, 40, 40]
-    k_a: [1.2, 1.2, 1.5, 2.0, 2.0, 2.0, 1.8]
-    k_b: [2.0, 2.0, 2.0, 3.0, 2.0, 2.6, 1.5]
     bounds: joint_limits
     bound_margin: 0.05
     t_max: 1.0            # bounded virtual control |alpha - qd_r| <= 1 rad/s (torch_hri.inner.bounded_ablf); idle while tracking

@@ -41,8 +41,6 @@ paper:
   ablf:
     k_i: null
     K2: null
-    k_a: null
-    k_b: null
     bounds: joint_limits
     bound_margin: 0.05
     t_max: null
@@ -73,8 +71,6 @@ tuned:
   ablf:
     k_i: null
     K2: null
-    k_a: null
-    k_b: null
     bounds: joint_limits
     bound_margin: 0.05
     t_max: 1.0

@@ -48,7 +48,7 @@ def test_cli_errors(tmp_path, capsys):
     rc = run_cli(panda_tracking.main, ["--out", str(tmp_path), "--set", "sim.t_finale=1"])
     assert rc == 1 and "unknown config key 'sim.t_finale'" in capsys.readouterr().err
     rc = run_cli(panda_tracking.main, ["--out", str(tmp_path), "--set", "controllers=[pd,lqr]"])
-    assert rc == 1 and "controllers: unknown ['lqr']" in capsys.readouterr().err
+    assert rc == 1 and "controllers: unknown controller 'lqr'" in capsys.readouterr().err
     rc = run_cli(panda_tracking.main, ["--config", str(tmp_path / "none.yaml"), "--out", str(tmp_path)])
     assert rc == 1 and "does not exist" in capsys.readouterr().err
 

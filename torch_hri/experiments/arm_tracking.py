@@ -94,9 +94,11 @@ class NNConfig:
 class ABLFConfig:
     k_i: Optional[list[float]] = dataclasses.field(default_factory=lambda: [50.0] * 7)
     K2: Optional[list[float]] = dataclasses.field(default_factory=lambda: [10.0] * 7)
-    # the paper's Sec. 5 bounds (k_a printed negative; positive per docs/paper_notes.md): used by bounds = "constant"
-    k_a: Optional[list[float]] = dataclasses.field(default_factory=lambda: [1.2, 1.2, 1.5, 2.0, 2.0, 2.0, 1.8])
-    k_b: Optional[list[float]] = dataclasses.field(default_factory=lambda: [2.0, 2.0, 2.0, 3.0, 2.0, 2.6, 1.5])
+    # bounds = "constant" only (an error with "joint_limits"): k_a, k_b [rad] per joint, e.g. the paper's Sec. 5
+    # [1.2, 1.2, 1.5, 2.0, 2.0, 2.0, 1.8] / [2.0, 2.0, 2.0, 3.0, 2.0, 2.6, 1.5] (k_a printed negative,
+    # docs/paper_notes.md); null: the distance from the reference to the margined joint limits
+    k_a: Optional[list[float]] = None
+    k_b: Optional[list[float]] = None
     # "joint_limits": eq. 39 time-varying k_a = q_r − (q_min + margin), k_b = (q_max − margin) − q_r;
     # "constant": the k_a, k_b above, each shrunk so that q_r ± bound stays inside the limits along the task
     bounds: str = "joint_limits"
@@ -166,6 +168,10 @@ class PandaTrackingConfig:
                 raise ValueError(f"{name}.ablf.bounds: expected 'joint_limits' or 'constant', got {s.ablf.bounds!r}")
             if not s.ablf.bound_margin >= 0:
                 raise ValueError(f"{name}.ablf.bound_margin: must be >= 0, got {s.ablf.bound_margin}")
+            if s.ablf.bounds == "joint_limits" and (s.ablf.k_a is not None or s.ablf.k_b is not None):
+                raise ValueError(f"{name}.ablf.k_a, {name}.ablf.k_b: unused with {name}.ablf.bounds = joint_limits "
+                                 f"(the bounds of eq. 39 come from the joint limits); remove them (null) or set "
+                                 f"{name}.ablf.bounds: constant")
 
 
 # ------------------------------------------------------------------------------------------ building
@@ -235,9 +241,10 @@ def resolve_config(cfg: PandaTrackingConfig, robot, dt: float) -> tuple[PandaTra
         mg = st.ablf.bound_margin
         fill(st.ablf, "k_i", f"{name}.ablf.k_i", lambda: gains(mg).k_i.tolist())
         fill(st.ablf, "K2", f"{name}.ablf.K2", lambda: gains(mg).K2.tolist())
-        limits = "the distance from the reference to the margined joint limits along the task"
-        fill(st.ablf, "k_a", f"{name}.ablf.k_a", [math.inf] * n, limits)
-        fill(st.ablf, "k_b", f"{name}.ablf.k_b", [math.inf] * n, limits)
+        if st.ablf.bounds == "constant":  # with joint-limit bounds k_a, k_b stay null: they are not used
+            limits = "the distance from the reference to the margined joint limits along the task"
+            fill(st.ablf, "k_a", f"{name}.ablf.k_a", [math.inf] * n, limits)
+            fill(st.ablf, "k_b", f"{name}.ablf.k_b", [math.inf] * n, limits)
         fill(st.adaptive_nn, "k", f"{name}.adaptive_nn.k", lambda: gains(mg).k.tolist())
         fill(st.adaptive_nn, "K2", f"{name}.adaptive_nn.K2", lambda: gains(mg).K2.tolist())
     return cfg, derived

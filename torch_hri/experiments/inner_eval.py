@@ -28,8 +28,7 @@ import torch
 
 from torch_hri.cli import ArgumentParser
 from torch_hri.config import add_config_arguments, config_from_args, to_dict
-from torch_hri.inner.registry import resolve_controllers
-from torch_hri.inner.config import InnerLoopConfig, build_arm, build_barrier, build_controller, build_controllers, torch_dtype
+from torch_hri.inner.config import InnerLoopConfig, validate_config, build_arm, build_barrier, build_controller, build_controllers, torch_dtype
 from torch_hri.runs import add_output_arguments, prepare_run_dir, provenance
 from torch_hri.shards import add_backend_arguments, check_backend_arguments
 from torch_hri.io import atomic_write_json
@@ -71,7 +70,8 @@ def run_scenario(cfg: InnerLoopConfig, names: Optional[Sequence[str]] = None, pr
     q0, qd0 = _state(cfg)
     # every controller is judged against the same bounds: reject a start outside them before
     # spending time on the controllers that would not notice (PD, adaptive NN)
-    build_barrier(cfg).check_inside(q0 - ref(0.0)[0], what="sim.q0 - q_r(0)")
+    q_r0 = ref(0.0)[0]
+    build_barrier(cfg).check_inside(q0 - q_r0, q_r0, what="sim.q0 - q_r(0)")
     results = {}
     for name, ctrl in ctrls.items():
         results[name] = rollout(arm, ctrl, ref, force, q0, qd0, cfg.sim.dt, cfg.sim.t_final, progress=progress,
@@ -347,7 +347,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         raise ValueError(f"--trials: must be >= 0, got {args.trials}")
     check_backend_arguments(args)
     cfg = config_from_args(InnerLoopConfig, args)
-    resolve_controllers(cfg.controllers, "two_link", cfg.controller_options)  # before --out is touched
+    validate_config(cfg)  # before --out is touched
     # with --trials the directory resumes its own shards; the scenario itself is cheap and rerun
     out = prepare_run_dir(args.out, args.overwrite, resumable=args.trials > 0, extra_records=("trials.json", "shards"))
     prov = provenance(to_dict(cfg), "inner eval")

@@ -29,6 +29,7 @@ __all__ = [
     "AdaptiveNNConfig",
     "InnerLoopConfig",
     "CONTROLLER_NAMES",
+    "validate_config",
     "build_arm",
     "build_barrier",
     "build_compensator",
@@ -64,8 +65,9 @@ class SimConfig:
 
 @dataclasses.dataclass
 class ABLFConfig:
-    k_a: list[float] = field(default_factory=lambda: [1.0, 1.0])  # printed −1.0; −k_a < z1 needs k_a > 0
-    k_b: list[float] = field(default_factory=lambda: [1.2, 1.2])
+    # constant bounds −k_a < z1 < k_b (k_a printed −1.0; −k_a < z1 needs k_a > 0); null with joint_lower/upper
+    k_a: Optional[list[float]] = field(default_factory=lambda: [1.0, 1.0])
+    k_b: Optional[list[float]] = field(default_factory=lambda: [1.2, 1.2])
     k_i: list[float] = field(default_factory=lambda: [50.0, 50.0])
     K2: list[float] = field(default_factory=lambda: [3.0, 3.0])
     p: int = 1
@@ -75,7 +77,7 @@ class ABLFConfig:
     # randomized 2-DOF trial out of the set. 0.1 bounds it ~100× lower; tracking is unchanged.
     eps: float = 0.1
     pinv: str = "damped"
-    joint_lower: Optional[list[float]] = None  # both set: time-varying bounds of eq. 39
+    joint_lower: Optional[list[float]] = None  # both set (and k_a, k_b null): time-varying bounds of eq. 39
     joint_upper: Optional[list[float]] = None
     torque_limit: Optional[list[float]] = None
 
@@ -128,6 +130,15 @@ class InnerLoopConfig:
     plots: bool = True
 
 
+def validate_config(cfg: "InnerLoopConfig") -> None:
+    """Check what a run reads before it starts: the dtype, the barrier section (no unused bounds) and the
+    controllers with their options (plugins loaded). Raises ValueError naming the key."""
+    torch_dtype(cfg.dtype)
+    build_barrier(cfg)
+    load_plugins(cfg.plugins)
+    resolve_controllers(cfg.controllers, "two_link", cfg.controller_options)
+
+
 def torch_dtype(name: str) -> torch.dtype:
     """``"float32"`` -> torch.float32, ``"float64"`` -> torch.float64 (the config's ``dtype`` string).
 
@@ -158,7 +169,18 @@ def build_barrier(cfg: InnerLoopConfig) -> AsymmetricBarrier:
         ValueError: if a bound is not > 0 or p is not a positive integer (from :class:`AsymmetricBarrier`).
     """
     a = cfg.ablf
-    return AsymmetricBarrier(a.k_a, a.k_b, a.p, a.joint_lower, a.joint_upper, dtype=torch_dtype(cfg.dtype))
+    dt = torch_dtype(cfg.dtype)
+    limits = (a.joint_lower is not None, a.joint_upper is not None)
+    if any(limits):
+        if not all(limits):
+            raise ValueError("ablf.joint_lower, ablf.joint_upper: give both for the time-varying bounds of eq. 39")
+        if a.k_a is not None or a.k_b is not None:
+            raise ValueError("ablf.k_a, ablf.k_b: unused with ablf.joint_lower/joint_upper (the time-varying bounds "
+                             "of eq. 39); set them to null")
+        return AsymmetricBarrier.from_joint_limits(a.joint_lower, a.joint_upper, p=a.p, dtype=dt)
+    if a.k_a is None or a.k_b is None:
+        raise ValueError("ablf.k_a, ablf.k_b: give both (constant bounds), or ablf.joint_lower/joint_upper instead")
+    return AsymmetricBarrier.constant(a.k_a, a.k_b, a.p, dtype=dt)
 
 
 def build_compensator(cfg: InnerLoopConfig, n_dof: int = 2, adapt: bool = True) -> RBFCompensator:
