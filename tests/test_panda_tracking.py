@@ -67,6 +67,7 @@ def test_pytorch_kinematics_backend_closes_the_same_loop():
     for backend in ("closed_form", "pytorch_kinematics"):
         panda = Panda(build_chain=False, kinematics=backend)
         plant = arm_tracking.make_plant(cfg, kinematics=panda)
+        cfg, _ = arm_tracking.resolve_config(cfg, panda, plant.dt)  # null gains: derived from the model
         ref = arm_tracking.make_reference(panda, cfg.task, cfg.sim.t_final, plant.dt)
         ctrls, barrier = arm_tracking.build_controllers(cfg, panda, ref, cfg.tuned, ["ablf_nn"])
         logs[backend] = run_tracking(ctrls["ablf_nn"], plant, ref, arm_tracking.disturbance_fn(),

@@ -51,7 +51,7 @@ class SimConfig(PlantSection):
     """``sim:`` the perturbed plant (keys of :class:`PlantSection`) and the run's horizon and start."""
 
     t_final: float = 5.0  # s (one period of the circle)
-    z1_0: Optional[list[float]] = dataclasses.field(default_factory=lambda: [0.0] * 7)  # initial error q(0) − q_r(0), rad (null: zeros)
+    z1_0: Optional[list[float]] = None  # initial error q(0) − q_r(0) per joint [rad] (null: zeros)
     start_on_reference_velocity: bool = True  # q̇(0) = q̇_r(0); false: start at rest
     disturbance_scale: float = 1.0  # multiplies the paper's f(t)
 
@@ -92,8 +92,9 @@ class NNConfig:
 
 @dataclasses.dataclass
 class ABLFConfig:
-    k_i: Optional[list[float]] = dataclasses.field(default_factory=lambda: [50.0] * 7)
-    K2: Optional[list[float]] = dataclasses.field(default_factory=lambda: [10.0] * 7)
+    # per-joint gains; null: derived from the robot model at the control period (torch_hri.inner.defaults)
+    k_i: Optional[list[float]] = None
+    K2: Optional[list[float]] = None
     # bounds = "constant" only (an error with "joint_limits"): k_a, k_b [rad] per joint, e.g. the paper's Sec. 5
     # [1.2, 1.2, 1.5, 2.0, 2.0, 2.0, 1.8] / [2.0, 2.0, 2.0, 3.0, 2.0, 2.6, 1.5] (k_a printed negative,
     # docs/paper_notes.md); null: the distance from the reference to the margined joint limits
@@ -113,8 +114,9 @@ class ABLFConfig:
 
 @dataclasses.dataclass
 class AdaptiveNNConfig:
-    k: Optional[list[float]] = dataclasses.field(default_factory=lambda: [50.0] * 7)
-    K2: Optional[list[float]] = dataclasses.field(default_factory=lambda: [10.0] * 7)
+    # per-joint gains; null: derived from the robot model at the control period (torch_hri.inner.defaults)
+    k: Optional[list[float]] = None
+    K2: Optional[list[float]] = None
 
 
 @dataclasses.dataclass

@@ -32,7 +32,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from .arm_tracking import PandaTrackingConfig, build_controllers, make_reference
+from .arm_tracking import PandaTrackingConfig, build_controllers, make_plant, make_reference, resolve_config
 from torch_hri.cli import ArgumentParser
 from torch_hri.config import add_config_arguments, config_from_args, from_dict, to_dict
 from torch_hri.runs import add_output_arguments, prepare_run_dir, provenance
@@ -267,6 +267,12 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     cfg = config_from_args(PandaTrackingConfig, args)
     cfg.validate()
     resolve_controllers([args.controller], "arm", cfg.controller_options, key="--controller")
+    panda = Panda(build_chain=False)
+    plant = make_plant(cfg, kinematics=panda)
+    try:  # null per-joint values derived from the model, as panda tracking does; the workers get them resolved
+        cfg, _ = resolve_config(cfg, panda, plant.dt)
+    finally:
+        plant.close()
     out = prepare_run_dir(args.out, args.overwrite, resumable=True,
                           extra_records=("trials.json", "trials_partial.json", "shards"))
     prov = provenance(to_dict(cfg), "panda trials")
