@@ -39,6 +39,7 @@ from torch_hri.robots.perturb import PlantSection
 from torch_hri.sim import MujocoPlant
 from torch_hri.sim.sensing import COMMAND_METRIC_DEFINITIONS, SensingSection, command_metrics, command_path
 from torch_hri.tasks import CircleTask, CircleTaskConfig, JointReference, paper_disturbance, run_tracking, tracking_metrics
+from torch_hri.experiments.plotting import pyplot, save_figure
 
 #: the default comparison (any registered name may be listed: torch_hri.inner.registry)
 CONTROLLERS = ("pd", "pid", "adaptive_nn", "ablf_nn")
@@ -375,10 +376,7 @@ def run_one(name: str, controller, plant: MujocoPlant, ref: JointReference, barr
 
 
 def _plots(out: Path, logs: dict, ref: JointReference, panda: Panda, metrics: dict) -> list[str]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     files = []
     n = ref.q_r.shape[-1]
@@ -433,12 +431,7 @@ def _plots(out: Path, logs: dict, ref: JointReference, panda: Panda, metrics: di
 
 
 def _save(fig, path: Path) -> str:
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
-    return path.name
+    return save_figure(fig, path, dpi=110)
 
 
 def _table(metrics: dict) -> str:

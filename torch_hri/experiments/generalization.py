@@ -50,6 +50,7 @@ from torch_hri.robots.panda import Panda
 from torch_hri.sim.mujoco_plant import SimulationDiverged
 from torch_hri.sim.closed_loop import TrackingLog, run_tracking, tracking_metrics
 from torch_hri.tasks.sinusoid import SinusoidConfig, SinusoidTask
+from torch_hri.experiments.plotting import pyplot, save_figure
 
 CONTROLLERS = ("pd", "nominal_ct", "nominal_ct_frozen_nn", "ablf_no_nn", "ablf_frozen_nn", "ablf_nn_warm",
                "ablf_nn_cold", "ablf_nominal_gravity")
@@ -197,10 +198,7 @@ def _run_one(name: str, controller, plant, ref, barrier, cfg: GeneralizationConf
 
 
 def _plots(out: Path, logs: dict, t, first_s: float) -> list[str]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     files = []
     fig, axs = plt.subplots(7, 1, figsize=(9, 13), sharex=True)
@@ -210,9 +208,7 @@ def _plots(out: Path, logs: dict, t, first_s: float) -> list[str]:
         axs[j].set_ylabel(f"e{j + 1} [rad]")
     axs[0].legend(ncol=4, fontsize=6), axs[-1].set_xlabel("t [s]")
     fig.suptitle("Joint errors on the held-out motion")
-    fig.tight_layout()
-    fig.savefig(out / "heldout_joint_errors.png", dpi=90)
-    plt.close(fig)
+    save_figure(fig, out / "heldout_joint_errors.png", dpi=90)
     files.append("heldout_joint_errors.png")
     fig, ax = plt.subplots(figsize=(8, 3.8))
     names = list(logs)
@@ -220,9 +216,7 @@ def _plots(out: Path, logs: dict, t, first_s: float) -> list[str]:
     ax.bar(names, vals, color="tab:blue")
     ax.set_yscale("log"), ax.set_ylabel("average |e| [rad]"), ax.set_title("Held-out motion, average error")
     ax.tick_params(axis="x", rotation=30, labelsize=7)
-    fig.tight_layout()
-    fig.savefig(out / "heldout_average_error.png", dpi=90)
-    plt.close(fig)
+    save_figure(fig, out / "heldout_average_error.png", dpi=90)
     files.append("heldout_average_error.png")
     pair = [n for n in ADAPTIVE if n in logs]
     if pair:
@@ -233,9 +227,7 @@ def _plots(out: Path, logs: dict, t, first_s: float) -> list[str]:
         ax.axvline(first_s, color="k", lw=0.5, ls=":")
         ax.set_yscale("log"), ax.set_xlabel("t [s]"), ax.set_ylabel("mean_j |e_j| [rad]"), ax.legend()
         ax.set_title("Warm vs cold start of the adaptive eq. 47 network")
-        fig.tight_layout()
-        fig.savefig(out / "warm_vs_cold.png", dpi=90)
-        plt.close(fig)
+        save_figure(fig, out / "warm_vs_cold.png", dpi=90)
         files.append("warm_vs_cold.png")
     return files
 

@@ -36,6 +36,7 @@ from torch_hri.outer.indirect import indirect_warnings
 from torch_hri.io import atomic_write_json, atomic_write_text
 from torch_hri.resources import resolve_config
 from torch_hri.sim.sensing import COMMAND_METRIC_DEFINITIONS
+from torch_hri.experiments.plotting import pyplot, save_figure
 
 # ------------------------------------------------------------------------------------------ results
 
@@ -138,12 +139,7 @@ def summary_table(result: dict) -> str:
 
 
 def _save(fig, path: Path) -> str:
-    import matplotlib.pyplot as plt
-
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path.name
+    return save_figure(fig, path, dpi=100)
 
 
 def _shade(ax, t, phase):
@@ -157,10 +153,7 @@ def _shade(ax, t, phase):
 def make_plots(out: Path, res: DoubleLoopResult) -> list[str]:
     """Write the report figures (Fig. 16 analogue, TCP positions, errors and bounds, torques, OPFB
     convergence, impedance) as PNGs under ``out``; returns their file names."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     L = res.logs
     t, ph = L["t"], L["phase"]

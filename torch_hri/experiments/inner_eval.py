@@ -33,6 +33,7 @@ from torch_hri.runs import add_output_arguments, prepare_run_dir, provenance
 from torch_hri.shards import add_backend_arguments, check_backend_arguments
 from torch_hri.io import atomic_write_json
 from torch_hri.sim.rollout import PaperForce, PaperReference, RolloutResult, rollout, summarize
+from torch_hri.experiments.plotting import pyplot, save_figure
 
 __all__ = ["run_scenario", "randomized_trials", "trial_shard", "merge_trial_shards", "metrics_json", "main",
            "SHARD_SEED_STRIDE"]
@@ -241,10 +242,7 @@ def randomized_trials(cfg: InnerLoopConfig, n_trials: int, names: Sequence[str],
 
 
 def _plots(out: Path, cfg: InnerLoopConfig, results: Dict[str, RolloutResult]) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     bar = build_barrier(cfg)
     ka, kb = (x.tolist() for x in bar.bounds())
@@ -259,9 +257,7 @@ def _plots(out: Path, cfg: InnerLoopConfig, results: Dict[str, RolloutResult]) -
     ax[0].legend(fontsize=7, ncol=3)
     ax[1].set_xlabel("t [s]")
     fig.suptitle("Fig. 3: joint tracking")
-    fig.tight_layout()
-    fig.savefig(out / "fig3_tracking.png", dpi=110)
-    plt.close(fig)
+    save_figure(fig, out / "fig3_tracking.png", dpi=110)
 
     fig, ax = plt.subplots(2, 2, figsize=(11, 6), sharex=True)
     for j in range(2):
@@ -278,9 +274,7 @@ def _plots(out: Path, cfg: InnerLoopConfig, results: Dict[str, RolloutResult]) -
     ax[1, 0].set_xlabel("t [s]")
     ax[1, 1].set_xlabel("t [s]")
     fig.suptitle("Fig. 4: tracking errors with the bounds -k_a < z1 < k_b")
-    fig.tight_layout()
-    fig.savefig(out / "fig4_errors.png", dpi=110)
-    plt.close(fig)
+    save_figure(fig, out / "fig4_errors.png", dpi=110)
 
     fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     for j in range(2):
@@ -290,9 +284,7 @@ def _plots(out: Path, cfg: InnerLoopConfig, results: Dict[str, RolloutResult]) -
     ax[0].legend(fontsize=7, ncol=3)
     ax[1].set_xlabel("t [s]")
     fig.suptitle("Fig. 5: control torques")
-    fig.tight_layout()
-    fig.savefig(out / "fig5_torques.png", dpi=110)
-    plt.close(fig)
+    save_figure(fig, out / "fig5_torques.png", dpi=110)
 
 
 def _tensorboard(out: Path, cfg: InnerLoopConfig, results: Dict[str, RolloutResult]) -> None:

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from torch_hri.cli import ArgumentParser
+from torch_hri.experiments.plotting import pyplot, save_figure
 
 
 STATE = ["ẋ", "x", "s1", "s2"]
@@ -77,9 +78,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     out = Path(args.out) if args.out else run
     out.mkdir(parents=True, exist_ok=True)
 
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     import numpy as np
 
     cfg = res["config"]
@@ -101,9 +100,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     ax[1].set_yscale("symlog", linthresh=max(1e-12, float(np.abs(pu[-1]).max()) / 10))
     ax[1].legend(fontsize=8)
     fig.suptitle(f"Fig. 6 analogue: convergence of p0, p_u ({title})")
-    fig.tight_layout()
-    fig.savefig(out / "fig6_p0_pu.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, out / "fig6_p0_pu.png", dpi=120)
     written.append(out / "fig6_p0_pu.png")
 
     py = np.array(hist["p_y"]).reshape(len(it), N, p)
@@ -115,9 +112,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         axs[b].set_yscale("symlog", linthresh=max(1e-12, float(np.abs(py[-1]).max()) / 10))
     axs[0].legend(fontsize=8)
     fig.suptitle(f"Fig. 7 analogue: convergence of p_y ({title})")
-    fig.tight_layout()
-    fig.savefig(out / "fig7_py.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, out / "fig7_py.png", dpi=120)
     written.append(out / "fig7_py.png")
 
     Km, Kl = np.array(res["K_model"])[0], np.array(res["K_learned"])[0]
@@ -129,9 +124,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     ax.axhline(0, color="k", lw=0.5)
     ax.set(title=f"u = −Kξ: learned vs model gain ({title}); rel err {res.get('K_rel_err', float('nan')):.1e}")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "gains.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, out / "gains.png", dpi=120)
     written.append(out / "gains.png")
 
     fig, ax = plt.subplots(figsize=(6, 3.6))
@@ -142,9 +135,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     ax.axhline(cfg["tol"], color="gray", ls="--", lw=0.8, label="tol")
     ax.set(xlabel="iteration j", title=f"convergence ({title})")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "convergence.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, out / "convergence.png", dpi=120)
     written.append(out / "convergence.png")
     for w in written:
         print(w)

@@ -42,6 +42,7 @@ from torch_hri.cli import ArgumentParser
 from torch_hri.config import ConfigError, load_config, to_dict
 from torch_hri.io import atomic_write_json, atomic_write_text
 from torch_hri.runs import add_output_arguments, prepare_run_dir, provenance
+from torch_hri.experiments.plotting import pyplot, save_figure
 from torch_hri.shards import (Shard, ShardStore, add_backend_arguments, check_backend_arguments, plan_shards,
                               run_shards, study_key)
 
@@ -267,10 +268,7 @@ def _label(v: Any) -> str:
 
 
 def _figure(path: Path, cfg: SweepConfig, records: list[dict]) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     import numpy as np
 
     keys = list(cfg.grid) if cfg.mode == "grid" else list(cfg.random.ranges)
@@ -308,9 +306,7 @@ def _figure(path: Path, cfg: SweepConfig, records: list[dict]) -> None:
         ax.set_xlabel(k0)
         ax.legend(fontsize=8)
     ax.set_title(f"{cfg.experiment} sweep: {fm}" if cfg.mode == "grid" and len(keys) == 2 else f"{cfg.experiment} sweep")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path, dpi=100)
 
 
 def _csv(path: Path, cfg: SweepConfig, records: list[dict]) -> None:

@@ -33,6 +33,7 @@ from torch_hri.learning.fit import FitResult
 from torch_hri.learning import (TARGETS, FitConfig, PlantConfig, RecordConfig, RolloutDataset, fit_rbf, predict,
                                 record_rollouts, regression_metrics, save_checkpoint, target)
 from torch_hri.robots.panda import Panda
+from torch_hri.experiments.plotting import pyplot, save_figure
 
 
 @dataclasses.dataclass
@@ -126,10 +127,7 @@ def _dataset(path: Path, key: dict, make) -> RolloutDataset:
 
 
 def _plot(path: Path, t: torch.Tensor, curves: dict, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     names = list(curves)
     fig, axs = plt.subplots(7, len(names), figsize=(6 * len(names), 12), sharex=True, squeeze=False)
@@ -144,10 +142,8 @@ def _plot(path: Path, t: torch.Tensor, curves: dict, title: str) -> None:
         axs[-1, c].set_xlabel("t [s]")
     axs[0, 0].legend(fontsize=7)
     fig.suptitle(title)
-    fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path, dpi=90)
 
 
 def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
