@@ -13,7 +13,7 @@ import sys
 import traceback
 from typing import Callable, Sequence
 
-__all__ = ["run_cli", "ArgumentParser"]
+__all__ = ["run_cli", "ArgumentParser", "experiment_parser"]
 
 _EXPECTED = (ValueError, TypeError, OSError, RuntimeError, KeyError)
 
@@ -61,3 +61,22 @@ def run_cli(main: Callable[[Sequence[str] | None], int | None], argv: Sequence[s
               file=sys.stderr)
         return 1
     return int(rc or 0)
+
+
+def experiment_parser(prog: str, doc: str | None, *, default_config: str | None = None, plugins: bool = False,
+                      out: bool = True) -> ArgumentParser:
+    """The skeleton every experiment's ``main`` starts from: a parser with ``--config FILE.yaml`` and
+    repeatable ``--set key=value`` (:func:`torch_hri.config.add_config_arguments`), ``--plugin FILE.py``
+    when the experiment builds controllers (``plugins``), and ``--out DIR`` / ``--overwrite``
+    (:func:`torch_hri.runs.add_output_arguments`) unless ``out`` is false. ``doc``: the module docstring,
+    whose first line is the description. The experiment adds its own flags, parses, then loads its config
+    with :func:`torch_hri.config.config_from_args`, validates it and only then calls
+    :func:`torch_hri.runs.prepare_run_dir`."""
+    from .config import add_config_arguments
+    from .runs import add_output_arguments
+
+    parser = ArgumentParser(prog=prog, description=(doc or "").strip().splitlines()[0] if doc else None)
+    add_config_arguments(parser, default_config=default_config, plugins=plugins)
+    if out:
+        add_output_arguments(parser)
+    return parser

@@ -32,8 +32,8 @@ import mujoco
 import numpy as np
 import torch
 
-from torch_hri.cli import ArgumentParser
-from torch_hri.config import add_config_arguments, config_from_args, to_dict
+from torch_hri.cli import experiment_parser
+from torch_hri.config import config_from_args, to_dict
 from torch_hri.deploy.controller import DeployedDoubleLoop
 from torch_hri.deploy.plant import closed_loop, read_trajectory_csv, save_plant_xml, steps_of
 from torch_hri.deploy.scenario import ScenarioModule
@@ -42,7 +42,7 @@ from torch_hri.hri.config import HRIDemoConfig, validate_config
 from torch_hri.io import atomic_write_json
 from torch_hri.robots.panda import Panda
 from torch_hri.robots.panda_module import PandaModule
-from torch_hri.runs import add_output_arguments, prepare_run_dir, provenance
+from torch_hri.runs import prepare_run_dir, provenance
 from torch_hri.sim.mujoco_plant import MujocoPlant
 from torch_hri.sim.sensing import command_path
 
@@ -191,9 +191,7 @@ def check_trajectory(out: Path, csv: str | Path, aoti: bool = False) -> dict:
 
 def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     """``torch-hri export`` / ``python -m eval.export``: export DIR, or check a C++ trajectory against it."""
-    parser = ArgumentParser(prog=prog or "python -m eval.export", description=__doc__.splitlines()[0])
-    add_config_arguments(parser, default_config=None)
-    add_output_arguments(parser)
+    parser = experiment_parser(prog or "python -m eval.export", __doc__, default_config=None)
     parser.add_argument("--checkpoint", help="a demo run's checkpoint.pt: its learned law, weights and config")
     parser.add_argument("--dtype", choices=sorted(DTYPES), default="float64", help="dtype of the exported modules")
     parser.add_argument("--verify-steps", type=int, default=200,

@@ -40,10 +40,10 @@ import yaml
 
 from .arm_tracking import PDConfig
 from torch_hri.inner.baselines import GravityCompensated, PDGravity
-from torch_hri.cli import ArgumentParser
-from torch_hri.config import OutputSection, add_config_arguments, config_from_args, to_dict
+from torch_hri.cli import experiment_parser
+from torch_hri.config import OutputSection, config_from_args, to_dict
 from torch_hri.inner import ABLFController, AsymmetricBarrier
-from torch_hri.runs import add_output_arguments, prepare_run_dir, provenance
+from torch_hri.runs import prepare_run_dir, provenance
 from torch_hri.io import atomic_torch_save, atomic_write_json, atomic_write_text, safe_torch_load
 from torch_hri.learning import NominalComputedTorque, PlantConfig, load_checkpoint, load_compensator, make_disturbance, make_plant
 from torch_hri.robots.panda import Panda
@@ -287,10 +287,8 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         ValueError: if ``--out`` is a file or not writable, or a network controller is named without ``--checkpoint``.
         FileNotFoundError: if the checkpoint does not exist (checked before any simulation).
     """
-    parser = ArgumentParser(prog=prog or "python -m eval.panda_generalization", description=__doc__.splitlines()[0])
-    add_config_arguments(parser, default_config=None)
+    parser = experiment_parser(prog or "python -m eval.panda_generalization", __doc__, default_config=None)
     parser.add_argument("--checkpoint", default=None, help="rbf.pt written by train.rbf_warmstart")
-    add_output_arguments(parser)
     args = parser.parse_args(argv)
     cfg = config_from_args(GeneralizationConfig, args)
     cfg.validate()

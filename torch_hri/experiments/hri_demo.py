@@ -23,14 +23,14 @@ from typing import Sequence
 import torch
 import yaml
 
-from torch_hri.cli import ArgumentParser
-from torch_hri.config import add_config_arguments, apply_overrides, config_from_args, load_config, to_dict
+from torch_hri.cli import experiment_parser
+from torch_hri.config import apply_overrides, config_from_args, load_config, to_dict
 from torch_hri.hri.admittance import AXES, impedance_from_gain
 from torch_hri.hri.double_loop import DoubleLoop, DoubleLoopResult, HRIDemoConfig, save_checkpoint
 from torch_hri.hri.human import HumanConfig, SimulatedHuman
 from torch_hri.experiments.render import (  # noqa: F401  (GL_BACKENDS, read_video_info: re-exported)
     FORCE_SCALE, GL_BACKENDS, frame_indices, gif_from_video, read_video_info, render_replay)
-from torch_hri.runs import add_output_arguments, prepare_run_dir, provenance
+from torch_hri.runs import prepare_run_dir, provenance
 from torch_hri.outer.diagnostics import result_warnings
 from torch_hri.outer.indirect import indirect_warnings
 from torch_hri.io import atomic_write_json, atomic_write_text
@@ -354,9 +354,7 @@ def log_run_summary(writer, out: Path, cfg: HRIDemoConfig, result: dict, figures
 
 def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     """``torch-hri demo`` / ``python -m eval.hri_demo``: run the demo and write its outputs; returns 0."""
-    parser = ArgumentParser(prog=prog or "python -m eval.hri_demo", description=__doc__.splitlines()[0])
-    add_config_arguments(parser, default_config=DEFAULT_CONFIG)
-    add_output_arguments(parser)
+    parser = experiment_parser(prog or "python -m eval.hri_demo", __doc__, default_config=DEFAULT_CONFIG)
     parser.add_argument("--render", action="store_true",
                         help="also write DIR/render/hri_demo.mp4 with MuJoCo's offscreen renderer")
     parser.add_argument("--robot", default=None,

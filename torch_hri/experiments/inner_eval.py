@@ -26,10 +26,10 @@ from typing import Dict, Optional, Sequence
 
 import torch
 
-from torch_hri.cli import ArgumentParser
-from torch_hri.config import add_config_arguments, config_from_args, to_dict
+from torch_hri.cli import experiment_parser
+from torch_hri.config import config_from_args, to_dict
 from torch_hri.inner.config import InnerLoopConfig, validate_config, build_arm, build_barrier, build_controller, build_controllers, torch_dtype
-from torch_hri.runs import add_output_arguments, prepare_run_dir, provenance
+from torch_hri.runs import prepare_run_dir, provenance
 from torch_hri.shards import add_backend_arguments, check_backend_arguments
 from torch_hri.io import atomic_write_json
 from torch_hri.sim.rollout import PaperForce, PaperReference, RolloutResult, rollout, summarize
@@ -325,9 +325,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
             backend flag is bad (see :func:`torch_hri.shards.check_backend_arguments`).
         RuntimeError: if a trial shard raised as a whole (the finished shards are kept).
     """
-    ap = ArgumentParser(prog=prog or "python -m eval.inner_loop", description=__doc__.split("\n")[0])
-    add_config_arguments(ap, plugins=True)
-    add_output_arguments(ap)
+    ap = experiment_parser(prog or "python -m eval.inner_loop", __doc__, plugins=True)
     ap.add_argument("--trials", type=int, default=0, help="also run N randomized trials (0 = none)")
     ap.add_argument("--trials-t-final", type=float, default=None, help="horizon of each trial [s] (default sim.t_final)")
     ap.add_argument("--trials-start", default="rest", choices=["rest", "smooth"],

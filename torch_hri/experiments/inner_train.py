@@ -25,10 +25,10 @@ from typing import Sequence
 import torch
 import yaml
 
-from torch_hri.cli import ArgumentParser
-from torch_hri.config import add_config_arguments, config_from_args, to_dict
+from torch_hri.cli import experiment_parser
+from torch_hri.config import config_from_args, to_dict
 from torch_hri.inner.config import InnerLoopConfig, build_arm, build_barrier, build_controller, torch_dtype
-from torch_hri.runs import add_output_arguments, prepare_run_dir, provenance
+from torch_hri.runs import prepare_run_dir, provenance
 from torch_hri.io import atomic_torch_save, atomic_write_json, atomic_write_text, safe_torch_load
 from torch_hri.sim.rollout import PaperForce, PaperReference, rollout, summarize
 
@@ -147,9 +147,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         FileNotFoundError: for ``--resume`` without DIR/checkpoint.pt.
         RuntimeError: if the loss becomes non-finite (lower ``train.lr`` or ``train.horizon``).
     """
-    ap = ArgumentParser(prog=prog or "python -m train.inner_loop", description=__doc__.split("\n")[0])
-    add_config_arguments(ap)
-    add_output_arguments(ap)
+    ap = experiment_parser(prog or "python -m train.inner_loop", __doc__)
     ap.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.pt")
     args = ap.parse_args(argv)
     cfg = config_from_args(InnerTrainConfig, args)

@@ -23,10 +23,10 @@ import time
 
 import torch
 
-from torch_hri.cli import ArgumentParser
-from torch_hri.config import add_config_arguments, load_config, to_dict
+from torch_hri.cli import experiment_parser
+from torch_hri.config import load_config, to_dict
 from torch_hri.io import atomic_write_json, atomic_write_text
-from torch_hri.runs import add_output_arguments, prepare_run_dir, provenance
+from torch_hri.runs import prepare_run_dir, provenance
 from torch_hri.outer.bellman import form_sums, solve_opfb
 from torch_hri.outer.config import OPFBConfig, resolved_gamma, validate
 from torch_hri.outer.indirect import recovered_gain_std_err, solve_indirect
@@ -205,10 +205,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         ConfigError: for a bad config file, key or value.
         ValueError: for malformed lists, ``--seeds`` < 1 or ``--out`` holding another run.
     """
-    ap = ArgumentParser(prog=prog or "opfb_noise_study",
-                                 description=__doc__.splitlines()[0])
-    add_config_arguments(ap, default_config="configs/opfb_paper.yaml")
-    add_output_arguments(ap)
+    ap = experiment_parser(prog or "opfb_noise_study", __doc__, default_config="configs/opfb_paper.yaml")
     ap.add_argument("--h", type=float, default=0.01, help="sampling period [s] (default 0.01)")
     ap.add_argument("--discount-rate", type=float, default=1.0, help="β per second, γ = e^(−βh) (default 1)")
     ap.add_argument("--noise", default="0,1e-4,1e-3", help="comma-separated output noise std levels")

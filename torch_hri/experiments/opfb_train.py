@@ -19,9 +19,9 @@ import time
 import torch
 from tqdm import tqdm
 
-from torch_hri.cli import ArgumentParser
-from torch_hri.config import config_from_args, add_config_arguments, to_dict
-from torch_hri.runs import add_output_arguments, prepare_run_dir, provenance
+from torch_hri.cli import experiment_parser
+from torch_hri.config import config_from_args, to_dict
+from torch_hri.runs import prepare_run_dir, provenance
 from torch_hri.io import atomic_write_json
 from torch_hri.outer.config import OPFBConfig, resolved_gamma, validate
 from torch_hri.outer.diagnostics import check_reference, result_warnings
@@ -60,9 +60,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
             any file is written), or ``--out`` already holds another run.
         RankError: if the recorded windows do not identify P̄ (too little excitation).
     """
-    ap = ArgumentParser(prog=prog or "python -m train.opfb", description=__doc__.splitlines()[0])
-    add_config_arguments(ap)  # no --config: the dataclass defaults, which are Sec. 4.2
-    add_output_arguments(ap)
+    ap = experiment_parser(prog or "python -m train.opfb", __doc__)  # no --config: the dataclass defaults, which are Sec. 4.2
     ap.add_argument("--no-progress", action="store_true", help="disable the progress bar")
     args = ap.parse_args(argv)
     cfg = config_from_args(OPFBConfig, args)

@@ -10,10 +10,10 @@ from __future__ import annotations
 
 from typing import Sequence
 
-from torch_hri.cli import ArgumentParser
-from torch_hri.config import add_config_arguments, config_from_args
+from torch_hri.cli import experiment_parser
+from torch_hri.config import config_from_args
 from torch_hri.robots.panda import Panda
-from torch_hri.runs import add_output_arguments
+
 
 from .arm_tracking import PandaTrackingConfig, run_experiment
 
@@ -40,9 +40,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         ValueError: if ``--out`` already holds another run.
         SimulationDiverged: if a controller drives the plant unstable.
     """
-    parser = ArgumentParser(prog=prog or "python -m eval.panda_tracking", description=__doc__.splitlines()[0])
-    add_config_arguments(parser, default_config=None, plugins=True)
-    add_output_arguments(parser)
+    parser = experiment_parser(prog or "python -m eval.panda_tracking", __doc__, default_config=None, plugins=True)
     args = parser.parse_args(argv)
     cfg = config_from_args(PandaTrackingConfig, args)
     cfg.validate()

@@ -33,9 +33,9 @@ import numpy as np
 import torch
 
 from .arm_tracking import PandaTrackingConfig, build_controllers, make_plant, make_reference, resolve_config
-from torch_hri.cli import ArgumentParser
-from torch_hri.config import add_config_arguments, config_from_args, from_dict, to_dict
-from torch_hri.runs import add_output_arguments, prepare_run_dir, provenance
+from torch_hri.cli import experiment_parser
+from torch_hri.config import config_from_args, from_dict, to_dict
+from torch_hri.runs import prepare_run_dir, provenance
 from torch_hri.io import atomic_write_json
 from torch_hri.inner.registry import resolve_controllers
 from torch_hri.robots.panda import Panda
@@ -246,9 +246,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
             an unreadable shard file, or bad backend flags (see :func:`torch_hri.shards.check_backend_arguments`).
         ConfigError: for a bad config file, key or value.
     """
-    parser = ArgumentParser(prog=prog or "python -m eval.panda_trials", description=__doc__.splitlines()[0])
-    add_config_arguments(parser, default_config=None, plugins=True)
-    add_output_arguments(parser)
+    parser = experiment_parser(prog or "python -m eval.panda_trials", __doc__, default_config=None, plugins=True)
     parser.add_argument("--trials", type=int, default=100)
     add_backend_arguments(parser, 50, "trials per shard (robots per batched plant)")
     parser.add_argument("--seed", type=int, default=0)

@@ -30,11 +30,11 @@ from __future__ import annotations
 import sys
 from typing import Sequence
 
-from torch_hri.cli import ArgumentParser
-from torch_hri.config import add_config_arguments, apply_overrides, config_from_args, with_plugins
+from torch_hri.cli import experiment_parser
+from torch_hri.config import apply_overrides, config_from_args, with_plugins
 from torch_hri.resources import resolve_asset
 from torch_hri.robots.serial_arm import SerialArm
-from torch_hri.runs import add_output_arguments
+
 
 from .arm_tracking import PandaTrackingConfig, robot_agnostic_config, run_experiment
 
@@ -57,12 +57,10 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
             holding another run.
         SimulationDiverged: if a controller drives the plant unstable.
     """
-    parser = ArgumentParser(prog=prog or "python -m eval.tracking", description=__doc__.splitlines()[0])
+    parser = experiment_parser(prog or "python -m eval.tracking", __doc__, plugins=True)
     parser.add_argument("--robot", required=True, help="MJCF file of the arm (hinge joints, an actuator per joint)")
     parser.add_argument("--tcp", default=None, help="TCP site (or body) name; default: site 'tcp', "
                         "else 'attachment_site', else the last body")
-    add_config_arguments(parser, default_config=None, plugins=True)
-    add_output_arguments(parser)
     args = parser.parse_args(argv)
     if args.config is None:
         cfg = with_plugins(apply_overrides(robot_agnostic_config(), args.overrides), args)

@@ -24,9 +24,9 @@ from typing import Sequence
 import torch
 import yaml
 
-from torch_hri.cli import ArgumentParser
-from torch_hri.config import OutputSection, add_config_arguments, config_from_args, to_dict
-from torch_hri.runs import add_output_arguments, prepare_run_dir, provenance
+from torch_hri.cli import experiment_parser
+from torch_hri.config import OutputSection, config_from_args, to_dict
+from torch_hri.runs import prepare_run_dir, provenance
 from torch_hri.io import atomic_torch_save, atomic_write_json, atomic_write_text, safe_torch_load
 from torch_hri.inner import RBFCompensator
 from torch_hri.learning.fit import FitResult
@@ -164,9 +164,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         ConfigError: for a bad config file, key or value; ValueError if ``cfg.validate()`` fails.
         ValueError: if ``--out`` is a file or not writable.
     """
-    parser = ArgumentParser(prog=prog or "python -m train.rbf_warmstart", description=__doc__.splitlines()[0])
-    add_config_arguments(parser, default_config=None)
-    add_output_arguments(parser)
+    parser = experiment_parser(prog or "python -m train.rbf_warmstart", __doc__, default_config=None)
     args = parser.parse_args(argv)
     cfg = config_from_args(WarmstartConfig, args)
     cfg.validate()
