@@ -13,7 +13,7 @@ from torch_hri.inner import (
     PDController,
     RBFCompensator,
 )
-from torch_hri.inner.controllers import _ablf_core, _pinv_terms
+from torch_hri.inner.controllers import _pinv_terms, virtual_control
 from torch_hri.robots.two_link import TwoLinkArm
 
 D = torch.float64
@@ -37,6 +37,12 @@ def _state(B=16, seed=0, zmax=0.7):
     return q, r(B, 2), q_r, r(B, 2), r(B, 2), r(B, 2) * 2
 
 
+def _vc(barrier, k, q, qd, q_r, qd_r, qdd_r):
+    """virtual_control with the bounds, their motion and p of ``barrier``."""
+    ka, kb = barrier.bounds(q_r)
+    return virtual_control(q, qd, q_r, qd_r, qdd_r, k, ka, kb, barrier.p, barrier.time_varying)
+
+
 def _traj(t):
     """A smooth joint path and reference with exact derivatives (independent of the controller)."""
     q = torch.stack((0.3 * torch.sin(1.3 * t) + 0.1, 0.2 * torch.cos(0.7 * t) - 0.2), -1)
@@ -52,9 +58,9 @@ def test_alpha_dot_matches_finite_difference(bar, time_varying):
     k = torch.tensor([50.0, 20.0], dtype=D)
     t = torch.linspace(0.1, 3.0, 7, dtype=D)
     h = 1e-6
-    alpha = lambda tt: _ablf_core(b, k, *_traj(tt))[2]  # noqa: E731
+    alpha = lambda tt: _vc(b, k, *_traj(tt)).alpha  # noqa: E731
     fd = (alpha(t + h) - alpha(t - h)) / (2 * h)
-    ad = _ablf_core(b, k, *_traj(t))[3]
+    ad = _vc(b, k, *_traj(t)).alpha_dot
     torch.testing.assert_close(ad, fd, rtol=1e-6, atol=1e-6)
     assert float(ad.abs().max()) > 1.0  # T' contributes, not only q̈_r
 
@@ -68,15 +74,17 @@ def test_T_prime_and_V1_gradient(bar):
     h = 1e-6
     Tp = (T(z + h) - T(z - h)) / (2 * h)
     # α̇ with q̈_r = 0 and q̇ − q̇_r = 1 is −T'(z1)
-    out = _ablf_core(bar, k, z, torch.ones_like(z), zero, zero, zero)
-    torch.testing.assert_close(-out[3], Tp, rtol=1e-7, atol=1e-6)
+    out = _vc(bar, k, z, torch.ones_like(z), zero, zero, zero)
+    torch.testing.assert_close(-out.alpha_dot, Tp, rtol=1e-7, atol=1e-6)
+    torch.testing.assert_close(out.T_dot, Tp, rtol=1e-7, atol=1e-6)
+    torch.testing.assert_close(out.T, T(z), rtol=1e-14, atol=0.0)
     # c = ∂V1/∂z1 (eq. 41) against finite differences of V1 (eq. 39)
     for j in range(2):
         e = torch.zeros(2, dtype=D)
         e[j] = h
         fd = (bar.value(z + e) - bar.value(z - e)) / (2 * h)
         torch.testing.assert_close(bar.grad(z)[:, j], fd, rtol=1e-6, atol=1e-7)
-        torch.testing.assert_close(out[4][:, j], fd, rtol=1e-6, atol=1e-7)
+        torch.testing.assert_close(out.c[:, j], fd, rtol=1e-6, atol=1e-7)
 
 
 def test_barrier_value_margin_and_check(bar):

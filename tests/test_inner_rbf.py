@@ -111,7 +111,7 @@ def test_lyapunov_nn_terms_cancel_without_leakage(layout):
     out_hat, S = comp(sig)
     out_star = comp.output(S, Wstar)
     z2 = torch.randn(B, 2, dtype=D)
-    Wdot = comp.rate(S, z2)
+    Wdot = comp.rate(S, z2).W
     gam = torch.tensor([100.0, 7.0], dtype=D).reshape(comp.gamma.shape)
     term_w = ((comp.W - Wstar) * Wdot / gam).sum((-3, -2, -1))
     term_z = (z2 * (out_star - out_hat)).sum(-1)

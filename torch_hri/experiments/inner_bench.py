@@ -33,20 +33,24 @@ MODES = ("eager", "trace", "compile")
 
 
 class _Step(torch.nn.Module):
-    """One control step as a pure function of the state: (q, q̇, q_r, q̇_r, q̈_r, f, Ŵ) -> (τ, Ŵ⁺)."""
+    """One control step as a pure function of the state: (q, q̇, q_r, q̇_r, q̈_r, f, Ŵ, Ŵ_f) -> (τ, Ŵ⁺, Ŵ_f⁺).
+
+    The weights advance by the controller's own ``adapt(diag, dt)``, the step the eager mode times:
+    the same law (the low-frequency term with its filter state Ŵ_f) and the same adaptation gate."""
 
     def __init__(self, ctrl, dt: float) -> None:
         super().__init__()
         self.ctrl, self.dt = ctrl, dt
 
-    def forward(self, q, qd, q_r, qd_r, qdd_r, f, W):
+    def forward(self, q, qd, q_r, qd_r, qdd_r, f, W, W_f):
         comps = self.ctrl.compensators()
         if not comps:
-            return self.ctrl(q, qd, q_r, qd_r, qdd_r, f)[0], W
+            return self.ctrl(q, qd, q_r, qd_r, qdd_r, f)[0], W, W_f
         comp = comps[0]
-        comp.W = W
+        comp.W, comp.W_f = W, W_f
         tau, diag = self.ctrl(q, qd, q_r, qd_r, qdd_r, f)
-        return tau, W + self.dt * comp.rate(diag.S, diag.z2, W)
+        self.ctrl.adapt(diag, self.dt)
+        return tau, comp.W, comp.W_f
 
 
 def _inputs(B: int, dtype, seed: int = 0):
@@ -76,6 +80,7 @@ def _make(name: str, cfg: InnerLoopConfig, B: int, mode: str, dt: float):
     comps = ctrl.compensators()
     comp = comps[0] if comps else None
     W0 = comp.W if comp is not None else torch.zeros(B, 1, dtype=arm.m1.dtype)
+    Wf0 = comp.W_f if comp is not None else torch.zeros(B, 1, dtype=arm.m1.dtype)
     if mode == "eager":
         def fn():
             tau, diag = ctrl(*x)
@@ -85,22 +90,22 @@ def _make(name: str, cfg: InnerLoopConfig, B: int, mode: str, dt: float):
     step = _Step(ctrl, dt)
     if mode == "trace":
         with torch.no_grad():  # benchmarking the forward step only; the traced graph has no autograd
-            traced = torch.jit.trace(step, (*x, W0), check_trace=False)
+            traced = torch.jit.trace(step, (*x, W0, Wf0), check_trace=False)
             traced = torch.jit.freeze(traced.eval()) if not isinstance(traced, torch.jit.ScriptFunction) else traced
-        state = {"W": W0}
+        state = {"W": W0, "W_f": Wf0}
 
         def fn():
             with torch.no_grad():
-                tau, state["W"] = traced(*x, state["W"])
+                tau, state["W"], state["W_f"] = traced(*x, state["W"], state["W_f"])
             return tau
         return fn
     if mode == "compile":
         compiled = torch.compile(step, dynamic=False, fullgraph=False)
-        state = {"W": W0}
+        state = {"W": W0, "W_f": Wf0}
 
         def fn():
             with torch.no_grad():
-                tau, state["W"] = compiled(*x, state["W"])
+                tau, state["W"], state["W_f"] = compiled(*x, state["W"], state["W_f"])
             return tau
         return fn
     raise ValueError(f"--modes: unknown mode {mode!r}; valid: {', '.join(MODES)}")

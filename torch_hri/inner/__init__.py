@@ -13,9 +13,12 @@ from .controllers import (
     InnerController,
     ModelBasedABLF,
     PDController,
+    VirtualControl,
     jacobian_transpose_times,
+    virtual_control,
 )
 from .rbf import CENTRE_LAYOUTS, INPUT_MODES, LAYOUTS, LEAKAGES, GaussianRBF, RBFCompensator, corner_centres, grid_centres
+from .rbf import WeightRate
 from .saturation import TorqueSaturation
 
 __all__ = [
@@ -31,8 +34,11 @@ __all__ = [
     "PDController",
     "PINV_MODES",
     "jacobian_transpose_times",
+    "virtual_control",
+    "VirtualControl",
     "GaussianRBF",
     "RBFCompensator",
+    "WeightRate",
     "corner_centres",
     "grid_centres",
     "INPUT_MODES",

@@ -19,12 +19,18 @@ needed to keep z2 small exceeds τ_max, no law keeps the guarantee, and
 :mod:`torch_hri.sim.feasibility` says for which starts a torque-feasible motion provably exists.
 
 ``freeze_above``: adaptation is switched off per joint while |z2,i| exceeds it (during saturated
-transients the adaptive law would only integrate the saturation error into Ŵ).
+transients the adaptive law would only integrate the saturation error into Ŵ): the law sees z2,i = 0
+there (the gate ``adapt_z2``, which ``adapt`` and ``adapt_rate`` share, so the RK4 cross-check and the
+benchmark's traced step freeze the same joints). With e-modification that stops Ŵ on those joints;
+leakage that does not scale with |z2| (σ-modification, the low-frequency term κ(Ŵ − Ŵ_f)) keeps acting.
+
+The saturation is the hook ``_shape_virtual_control`` on :func:`~torch_hri.inner.controllers.virtual_control`:
+it takes T and Ṫ from it and returns α, α̇, z2 of the bounded law; everything else is eq. 46's code.
 """
 
 from __future__ import annotations
 
-from typing import Optional, Sequence, Tuple
+from typing import Optional, Sequence
 
 import torch
 from torch import Tensor
@@ -32,7 +38,7 @@ from torch import Tensor
 from ..robots.base import KinematicModel
 from .barrier import AsymmetricBarrier
 from .contract import ControlDiag
-from .controllers import ABLFController, _pinv_terms
+from .controllers import ABLFController, VirtualControl
 from .rbf import RBFCompensator
 from ..validation import per_joint
 
@@ -58,36 +64,19 @@ class BoundedABLFController(ABLFController):
             raise ValueError(f"freeze_above: must be > 0 or None, got {freeze_above}")
         self.freeze_above = float("inf") if freeze_above is None else float(freeze_above)
 
-    def forward(self, q: Tensor, qd: Tensor, q_r: Tensor, qd_r: Tensor, qdd_r: Tensor,
-                f: Tensor) -> Tuple[Tensor, ControlDiag]:
-        """τ of eq. 46 with α = q̇_r − sat(T) and diagnostics; shapes as the ABLF controller's."""
-        K2, z1, z2, alpha, alpha_dot, c, s, den, kp, gap = self._barrier_terms(q, qd, q_r, qd_r, qdd_r, f)
-        tm = self.t_max.to(q.dtype)
-        T = qd_r - alpha
-        Tdot = qdd_r - alpha_dot
+    def _shape_virtual_control(self, vc: VirtualControl, qd: Tensor, qd_r: Tensor, qdd_r: Tensor) -> VirtualControl:
+        """α = q̇_r − sat_t(T), α̇ = q̈_r − 1[|T| < t] Ṫ and z2 = q̇ − α, from eq. 35's T and Ṫ (module docstring)."""
+        tm = self.t_max.to(qd.dtype)
+        T, Tdot = vc.T, vc.T_dot
         inside = T.abs() < tm
         T = torch.maximum(torch.minimum(T, tm), -tm)
+        Tdot = torch.where(inside, Tdot, torch.zeros_like(Tdot))
         alpha = qd_r - T
-        alpha_dot = qdd_r - torch.where(inside, Tdot, torch.zeros_like(Tdot))
-        z2 = qd - alpha
-        tau = _pinv_terms(self.pinv, self.eps, z2, c, s) - K2 * z2
-        tau = tau - self._jt_f(q, f)
-        tau, nn_out, S = self._network(tau, q, qd, alpha, alpha_dot, q_r, qd_r, qdd_r)
-        V1 = torch.log(kp / den).sum(-1) / (2 * self.barrier.p)
-        tau, clipped = self._saturate(tau)
-        return tau, ControlDiag(z1, z2, alpha, alpha_dot, nn_out, clipped, V1=V1, margin=gap.amin(-1),
-                                inside=(gap > 0).all(-1), S=S)
+        alpha_dot = qdd_r - Tdot
+        return VirtualControl(vc.z1, qd - alpha, alpha, alpha_dot, T, Tdot, vc.c, vc.s, vc.den, vc.kappa_2p, vc.gap)
 
     @torch.jit.export
-    def adapt(self, diag: ControlDiag, dt: float) -> None:
-        """Eq. 48 with z2,i replaced by 0 on the joints where |z2,i| > ``freeze_above``."""
-        comp = self.compensator
-        if comp is not None:
-            S = diag.S
-            if S is None:
-                raise ValueError("adapt: diag.S is None; pass the diag returned by this controller's forward")
-            z2 = torch.where(diag.z2.abs() > self.freeze_above, torch.zeros_like(diag.z2), diag.z2)
-            if self.validate:
-                comp.step(S, z2, dt)
-            else:
-                comp.step_unchecked(S, z2, dt)
+    def adapt_z2(self, diag: ControlDiag) -> Tensor:
+        """The adaptation gate: z2,i replaced by 0 on the joints where |z2,i| > ``freeze_above``
+        (``adapt`` and ``adapt_rate`` both use it)."""
+        return torch.where(diag.z2.abs() > self.freeze_above, torch.zeros_like(diag.z2), diag.z2)

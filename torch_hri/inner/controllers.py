@@ -13,11 +13,19 @@ m = robot.force_dim)::
                            (*B,) and inside (*B,) bool; with a network S = S(Z) (*B, G, l)
 
     controller.adapt(diag, dt)   # explicit adaptive-law step, eq. 48: Ŵ ← Ŵ + dt Ŵ̇(S, z2)
+    controller.adapt_rate(diag, W, W_f)  # that law's rate (Ŵ̇, Ŵ̇_f), for continuous integrators
     controller.reset(batch_shape) # Ŵ ← 0 (per-robot weights of shape (*batch_shape, G, k, l))
 
 The sampled-data loop (torch_hri.sim.rollout) calls ``forward`` at t_k, holds τ over the step and
 then calls ``adapt(diag, dt)``. ``adapt`` is a no-op for controllers without a network and for a
-frozen network (``RBFCompensator(adapt=False)``).
+frozen network (``RBFCompensator(adapt=False)``); ``adapt_rate`` is None there. Both see z2 through
+the controller's adaptation gate ``adapt_z2(diag)`` (the identity here; ``BoundedABLFController``
+freezes joints with large |z2|), so every integrator of the law (Euler in ``adapt``, RK4 in
+``rollout_continuous``, the benchmark's traced step) applies the same gate.
+
+The ABLF virtual control of eqs 35–36 and the barrier terms of eq. 46 are :func:`virtual_control`
+(a :class:`VirtualControl`); the barrier controllers pass it through ``_shape_virtual_control``,
+the hook ``BoundedABLFController`` overrides to saturate T(z1).
 
 Robot models are injected: ABLF / adaptive-NN / PD need a ``KinematicModel`` (``jacobian``, or a
 fused ``jacobian_transpose_times``), the oracle a ``DynamicModel``; scripting needs the robot to be
@@ -32,7 +40,7 @@ barrier, raising before any state changes; benchmarks and the rollout's inner st
 
 from __future__ import annotations
 
-from typing import List, Optional, Tuple
+from typing import List, NamedTuple, Optional, Tuple
 
 import torch
 from torch import Tensor, nn
@@ -42,7 +50,7 @@ from ..robots.base import DynamicModel, KinematicModel
 from ..validation import check_finite, check_tensor, per_joint
 from .barrier import AsymmetricBarrier
 from .contract import ControlDiag, ControlModule
-from .rbf import RBFCompensator
+from .rbf import RBFCompensator, WeightRate
 from .saturation import TorqueSaturation
 
 __all__ = [
@@ -52,7 +60,9 @@ __all__ = [
     "AdaptiveNNController",
     "ModelBasedABLF",
     "PINV_MODES",
+    "VirtualControl",
     "jacobian_transpose_times",
+    "virtual_control",
 ]
 
 #: How (z2ᵀ)⁺ is formed (docs/paper_notes.md §2.4): damped z2/(‖z2‖²+ε²) (default), exact Moore–Penrose
@@ -171,20 +181,62 @@ class _GainsMixin:
         return memo(self, "gains", (self.log_k_i, self.log_K2), self._exp_gains)
 
 
-def _ablf_terms(ka: Tensor, kb: Tensor, time_varying: bool, p: int, k: Tensor, q: Tensor, qd: Tensor, q_r: Tensor,
-                qd_r: Tensor, qdd_r: Tensor) -> Tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
-    """Eqs 35–36 with analytic α̇ and the barrier terms of (46), from the bounds k_a, k_b ((n,) or (*B, n)).
+# Functional form: the field types stay objects (this module's annotations are strings, which
+# TorchScript cannot always resolve for a NamedTuple used from another module, pytorch#95858).
+VirtualControl = NamedTuple("VirtualControl", [
+    ("z1", Tensor), ("z2", Tensor), ("alpha", Tensor), ("alpha_dot", Tensor), ("T", Tensor), ("T_dot", Tensor),
+    ("c", Tensor), ("s", Tensor), ("den", Tensor), ("kappa_2p", Tensor), ("gap", Tensor),
+])
+VirtualControl.__doc__ = """The ABLF virtual control (eqs 35–36) and the barrier terms eq. 46 needs; see :func:`virtual_control`.
 
-    Returns z1, z2, α, α̇, c (∂V1/∂z1), s = Σ k_i z1^{2p}/(κ^{2p} − z1^{2p}) (*B, 1), den = κ^{2p} − z1^{2p},
-    κ^{2p}, and the gap min(k_a + z1, k_b − z1) (all (*B, n) but s).
-    T_i = k_i (k_ai + z1i)(k_bi − z1i) z1i; ∂T_i/∂z1i = k_i (k_a k_b + 2 (k_b − k_a) z1 − 3 z1²).
+    All ``(*B, n)`` except ``s`` ``(*B, 1)``::
+
+        z1        = q − q_r
+        T         = T(z1),  T_i = k_i (k_a,i + z1,i)(k_b,i − z1,i) z1,i      (the correction of eq. 35)
+        T_dot     = Ṫ (analytic, with the bounds' motion when they follow q_r)
+        alpha     = α = q̇_r − T          (eq. 35)
+        alpha_dot = α̇ = q̈_r − Ṫ
+        z2        = q̇ − α                 (eq. 36)
+        c         = ∂V1/∂z1 = z1^{2p−1} / (κ^{2p} − z1^{2p}),  κ = k_b where z1 > 0, else k_a
+        s         = Σ_i k_i z1,i^{2p} / (κ_i^{2p} − z1,i^{2p})
+        den       = κ^{2p} − z1^{2p}
+        kappa_2p  = κ^{2p}                 (V1 = Σ log(κ^{2p}/den) / (2p), eq. 39)
+        gap       = min(k_a + z1, k_b − z1)   (distance to the nearer bound; > 0 inside)
+    """
+
+
+def virtual_control(q: Tensor, qd: Tensor, q_r: Tensor, qd_r: Tensor, qdd_r: Tensor, k_i: Tensor, k_a: Tensor,
+                    k_b: Tensor, p: int = 1, time_varying: bool = False) -> VirtualControl:
+    """The ABLF virtual control of eq. 35 with analytic α̇, and the barrier terms of eq. 46.
+
+    ::
+
+        z1 = q − q_r,   T_i = k_i (k_a,i + z1,i)(k_b,i − z1,i) z1,i,   α = q̇_r − T(z1),   z2 = q̇ − α
+        Ṫ_i = ∂T_i/∂z1,i (q̇_i − q̇_r,i),   ∂T_i/∂z1,i = k_i (k_a k_b + 2 (k_b − k_a) z1 − 3 z1²)
+        α̇ = q̈_r − Ṫ
+
+    With ``time_varying`` bounds (eq. 39 from joint limits: k̇_a = q̇_r, k̇_b = −q̇_r) Ṫ gains
+    k_i z1 (k_b − z1 − k_a − z1) q̇_r, i.e. Ṫ = ∂T/∂z1 q̇ − k_i (k_a + z1)(k_b − z1) q̇_r.
+
+    Args:
+        q, qd: (*B, n) joint position / velocity.
+        q_r, qd_r, qdd_r: (*B, n) reference and its derivatives (may broadcast).
+        k_i: (n,) gains of eq. 35 (> 0).
+        k_a, k_b: (n,) or (*B, n) lower / upper bounds of z1 (−k_a < z1 < k_b), e.g.
+            ``barrier.bounds(q_r)`` of an :class:`~torch_hri.inner.barrier.AsymmetricBarrier`.
+        p: the barrier's exponent (``barrier.p``).
+        time_varying: the bounds move with q_r (``barrier.time_varying``).
+
+    Returns:
+        :class:`VirtualControl` (z1, z2, α, α̇, T, Ṫ and the barrier terms c, s, den, κ^{2p}, gap).
+        Plain tensor code (scriptable, exportable); the controllers call it in every ``forward``.
     """
     z1 = q - q_r
-    a = ka + z1
-    b = kb - z1
-    kab = k * a * b
+    a = k_a + z1
+    b = k_b - z1
+    kab = k_i * a * b
     T = kab * z1
-    kzba = k * z1 * (b - a)
+    kzba = k_i * z1 * (b - a)
     dT = kab + kzba
     if time_varying:
         # eq. 39 bounds move with q_r: k̇_a = q̇_r, k̇_b = −q̇_r, so the extra term
@@ -195,21 +247,15 @@ def _ablf_terms(ka: Tensor, kb: Tensor, time_varying: bool, p: int, k: Tensor, q
     alpha = qd_r - T
     alpha_dot = qdd_r - Tdot
     z2 = qd - alpha
-    kappa = torch.where(z1 > 0, kb, ka)
+    kappa = torch.where(z1 > 0, k_b, k_a)
     if p == 1:
         zp, kp, zodd = z1 * z1, kappa * kappa, z1
     else:
         zp, kp, zodd = z1 ** (2 * p), kappa ** (2 * p), z1 ** (2 * p - 1)
     den = kp - zp
     c = zodd / den
-    s = (k * zp / den).sum(-1, keepdim=True)
-    return z1, z2, alpha, alpha_dot, c, s, den, kp, torch.minimum(a, b)
-
-
-def _ablf_core(barrier: AsymmetricBarrier, k: Tensor, q, qd, q_r, qd_r, qdd_r):
-    """:func:`_ablf_terms` with the bounds, their motion and p taken from ``barrier`` (eager helper)."""
-    ka, kb = barrier.bounds(q_r)
-    return _ablf_terms(ka, kb, barrier.time_varying, barrier.p, k, q, qd, q_r, qd_r, qdd_r)
+    s = (k_i * zp / den).sum(-1, keepdim=True)
+    return VirtualControl(z1, z2, alpha, alpha_dot, T, Tdot, c, s, den, kp, torch.minimum(a, b))
 
 
 def _pinv_terms(mode: str, eps: float, z2: Tensor, c: Tensor, s: Optional[Tensor]) -> Tensor:
@@ -232,7 +278,9 @@ def _pinv_terms(mode: str, eps: float, z2: Tensor, c: Tensor, s: Optional[Tensor
 
 class _NNMixin:
     """The network term −ŴᵀS(Z) (eqs 46–47) and its adaptive law (eq. 48), shared by the controllers
-    that carry an optional ``self.compensator``."""
+    that carry an optional ``self.compensator``. ``adapt`` (Euler) and ``adapt_rate`` (the rate, for
+    continuous integrators) both go through the gate ``adapt_z2``, the one place a subclass changes
+    what drives the law."""
 
     def _network(self, tau: Tensor, q: Tensor, qd: Tensor, alpha: Tensor, alpha_dot: Tensor, q_r: Tensor,
                  qd_r: Tensor, qdd_r: Tensor) -> Tuple[Tensor, Tensor, Optional[Tensor]]:
@@ -246,16 +294,41 @@ class _NNMixin:
             return tau, torch.zeros_like(tau), None
 
     @torch.jit.export
+    def adapt_z2(self, diag: ControlDiag) -> Tensor:
+        """The adaptation gate: the z2 (*B, n) the adaptive law is driven by, from this controller's
+        ``diag``; here ``diag.z2`` itself. :meth:`adapt` and :meth:`adapt_rate` both use it."""
+        return diag.z2
+
+    @torch.jit.export
     def adapt(self, diag: ControlDiag, dt: float) -> None:
-        """Ŵ ← Ŵ + dt Ŵ̇(S, z2) (eq. 48) with ``diag`` of this controller's forward."""
+        """(Ŵ, Ŵ_f) ← (Ŵ, Ŵ_f) + dt · rate(S, adapt_z2(diag)): one Euler step of the adaptive law
+        (eq. 48, with the network's low-frequency term if it has one) with ``diag`` of this controller's forward."""
         if self.compensator is not None:
             S = diag.S
             if S is None:
                 raise ValueError("adapt: diag.S is None; pass the diag returned by this controller's forward")
+            z2 = self.adapt_z2(diag)
             if self.validate:
-                self.compensator.step(S, diag.z2, dt)
+                self.compensator.step(S, z2, dt)
             else:  # the unchecked hot path of rollouts and benchmarks
-                self.compensator.step_unchecked(S, diag.z2, dt)
+                self.compensator.step_unchecked(S, z2, dt)
+
+    @torch.jit.export
+    def adapt_rate(self, diag: ControlDiag, W: Optional[Tensor] = None,
+                   W_f: Optional[Tensor] = None) -> Optional[WeightRate]:
+        """The rate :meth:`adapt` integrates: ``compensator.rate(S, adapt_z2(diag), W, W_f)``, a
+        :class:`~torch_hri.inner.rbf.WeightRate` (Ŵ̇, Ŵ̇_f) of shape (*B, G, k, l), at the weights W, W_f
+        (default: the network's current ones; see :meth:`RBFCompensator.rate`). None where
+        :meth:`adapt` is a no-op (no network, or a frozen one)."""
+        comp = self.compensator
+        if comp is None:
+            return None
+        if not comp.adapt_enabled:
+            return None
+        S = diag.S
+        if S is None:
+            raise ValueError("adapt_rate: diag.S is None; pass the diag returned by this controller's forward")
+        return comp.rate(S, self.adapt_z2(diag), W, W_f)
 
     @torch.jit.export
     def reset(self, batch_shape: List[int] = ()) -> None:
@@ -267,17 +340,23 @@ class _NNMixin:
 class _ABLFMixin(_GainsMixin):
     """What the two barrier laws (eqs 44 and 46) share: the checked inputs and the terms of eqs 35–36."""
 
-    def _barrier_terms(self, q: Tensor, qd: Tensor, q_r: Tensor, qd_r: Tensor, qdd_r: Tensor, f: Tensor):
-        """(K2, z1, z2, α, α̇, c, s, den, κ^{2p}, gap) after the eager input checks (see :func:`_ablf_terms`)."""
+    def _ablf_terms(self, q: Tensor, qd: Tensor, q_r: Tensor, qd_r: Tensor, qdd_r: Tensor,
+                    f: Tensor) -> Tuple[Tensor, VirtualControl]:
+        """(K2, the :class:`VirtualControl` after :meth:`_shape_virtual_control`) after the eager input checks."""
         if not torch.jit.is_scripting():
             if self.validate:
                 self.check_inputs(q, qd, q_r, qd_r, qdd_r, f)
         k, K2 = self._gains()
         bar = self.barrier
         ka, kb = bar.bounds(q_r)
-        z1, z2, alpha, alpha_dot, c, s, den, kp, gap = _ablf_terms(ka, kb, bar.time_varying, bar.p, k, q, qd, q_r,
-                                                                   qd_r, qdd_r)
-        return K2, z1, z2, alpha, alpha_dot, c, s, den, kp, gap
+        vc = virtual_control(q, qd, q_r, qd_r, qdd_r, k, ka, kb, bar.p, bar.time_varying)
+        return K2, self._shape_virtual_control(vc, qd, qd_r, qdd_r)
+
+    def _shape_virtual_control(self, vc: VirtualControl, qd: Tensor, qd_r: Tensor, qdd_r: Tensor) -> VirtualControl:
+        """The hook on eq. 35: the virtual control the law uses, from :func:`virtual_control`'s; the identity
+        here (``BoundedABLFController`` saturates T). Must keep z2 = q̇ − α."""
+        return vc
+
 
 class ABLFController(_NNMixin, _ABLFMixin, InnerController):
     """ABLF + RBFNN law, eq. 46 (docs/paper_notes.md §2.3)::
@@ -315,15 +394,15 @@ class ABLFController(_NNMixin, _ABLFMixin, InnerController):
     def forward(self, q: Tensor, qd: Tensor, q_r: Tensor, qd_r: Tensor, qdd_r: Tensor,
                 f: Tensor) -> Tuple[Tensor, ControlDiag]:
         """τ of eq. 46 and diagnostics; shapes in the module docstring."""
-        K2, z1, z2, alpha, alpha_dot, c, s, den, kp, gap = self._barrier_terms(q, qd, q_r, qd_r, qdd_r, f)
-        bar = self.barrier
-        tau = _pinv_terms(self.pinv, self.eps, z2, c, s) - K2 * z2
+        K2, v = self._ablf_terms(q, qd, q_r, qd_r, qdd_r, f)
+        z2 = v.z2
+        tau = _pinv_terms(self.pinv, self.eps, z2, v.c, v.s) - K2 * z2
         tau = tau - self._jt_f(q, f)
-        tau, nn_out, S = self._network(tau, q, qd, alpha, alpha_dot, q_r, qd_r, qdd_r)
-        V1 = torch.log(kp / den).sum(-1) / (2 * bar.p)
+        tau, nn_out, S = self._network(tau, q, qd, v.alpha, v.alpha_dot, q_r, qd_r, qdd_r)
+        V1 = torch.log(v.kappa_2p / v.den).sum(-1) / (2 * self.barrier.p)
         tau, clipped = self._saturate(tau)
-        return tau, ControlDiag(z1, z2, alpha, alpha_dot, nn_out, clipped, V1=V1, margin=gap.amin(-1),
-                                inside=(gap > 0).all(-1), S=S)
+        return tau, ControlDiag(v.z1, z2, v.alpha, v.alpha_dot, nn_out, clipped, V1=V1, margin=v.gap.amin(-1),
+                                inside=(v.gap > 0).all(-1), S=S)
 
 
 class AdaptiveNNController(_NNMixin, _GainsMixin, InnerController):
@@ -415,18 +494,18 @@ class ModelBasedABLF(_ABLFMixin, InnerController):
     def forward(self, q: Tensor, qd: Tensor, q_r: Tensor, qd_r: Tensor, qdd_r: Tensor,
                 f: Tensor) -> Tuple[Tensor, ControlDiag]:
         """τ0 of eq. 44 (diag.model_terms = C α + G + M α̇) and diagnostics; shapes in the module docstring."""
-        K2, z1, z2, alpha, alpha_dot, c, s, den, kp, gap = self._barrier_terms(q, qd, q_r, qd_r, qdd_r, f)
-        bar = self.barrier
+        K2, v = self._ablf_terms(q, qd, q_r, qd_r, qdd_r, f)
+        z2, alpha, alpha_dot = v.z2, v.alpha, v.alpha_dot
         M = self.robot.mass_matrix(q)
         C = self.robot.coriolis(q, qd)
         model = (C @ alpha.unsqueeze(-1) + M @ alpha_dot.unsqueeze(-1)).squeeze(-1) + self.robot.gravity(q)
         tau = model - K2 * z2 - self._jt_f(q, f)
         if self.include_s:
-            tau = tau + _pinv_terms(self.pinv, self.eps, z2, c, s)
+            tau = tau + _pinv_terms(self.pinv, self.eps, z2, v.c, v.s)
         else:
-            tau = tau + _pinv_terms(self.pinv, self.eps, z2, c, None)
+            tau = tau + _pinv_terms(self.pinv, self.eps, z2, v.c, None)
         nn_out = torch.zeros_like(tau)
-        V1 = torch.log(kp / den).sum(-1) / (2 * bar.p)
+        V1 = torch.log(v.kappa_2p / v.den).sum(-1) / (2 * self.barrier.p)
         tau, clipped = self._saturate(tau)
-        return tau, ControlDiag(z1, z2, alpha, alpha_dot, nn_out, clipped, V1=V1, margin=gap.amin(-1),
-                                inside=(gap > 0).all(-1), model_terms=model)
+        return tau, ControlDiag(v.z1, z2, alpha, alpha_dot, nn_out, clipped, V1=V1, margin=v.gap.amin(-1),
+                                inside=(v.gap > 0).all(-1), model_terms=model)

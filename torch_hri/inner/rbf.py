@@ -25,6 +25,14 @@ of the weights and a term that bleeds out their high-frequency part (after Yucel
 Below λ the law integrates S z2 as before; between λ and κΓ it is nearly proportional,
 Ŵ ≈ S z2 / κ, which damps the adaptation loop instead of letting it ring.
 
+The law is written once (``RBFCompensator._law``), as the affine map
+(Ŵ, Ŵ_f) ↦ keep·(Ŵ, Ŵ_f) + h·(Ŵ̇, Ŵ̇_f): :meth:`RBFCompensator.rate` is that map with keep = 0,
+h = 1 (the derivative a continuous integrator needs, returned as a :class:`WeightRate`), and
+:meth:`RBFCompensator.step` with keep = 1, h = dt (one explicit Euler step, Ŵ⁺ = Ŵ + dt Ŵ̇). So
+the RK4 cross-check (:func:`torch_hri.sim.rollout.rollout_continuous`) and the 1 kHz loop integrate
+the same law; Euler on :meth:`~RBFCompensator.rate` equals :meth:`~RBFCompensator.step` to round-off
+(the step keeps the fused form Ŵ ⊙ (1 − dt σ|Γ z2|) + dt S ⊗ Γ z2, two passes over the weights).
+
 Ŵ is per-robot state stored as ``(*B, G, k, l)`` (node index innermost, so the per-step passes
 over the weights are contiguous; ``Ŵ_i`` = ``W[..., g, kk, :]``), before the first step
 ``(G, k, l)``, broadcast over the batch); :meth:`RBFCompensator.step` replaces it out-of-place so rollouts stay differentiable.
@@ -34,7 +42,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, List, NamedTuple, Optional, Sequence, Tuple
 
 import torch
 from torch import Tensor, nn
@@ -45,6 +53,7 @@ from ..validation import check_batch_shape, per_joint
 __all__ = [
     "GaussianRBF",
     "RBFCompensator",
+    "WeightRate",
     "corner_centres",
     "grid_centres",
     "INPUT_MODES",
@@ -66,6 +75,19 @@ CENTRE_LAYOUTS = ("corners", "grid", "given")
 LEAKAGES = ("e", "sigma", "none")
 #: Adaptive laws: eq. 48 as it stands, or with the low-frequency-learning term (module docstring).
 ADAPTATIONS = ("standard", "low_frequency")
+
+
+# Functional form: the field types stay objects (this module's annotations are strings, which
+# TorchScript cannot always resolve for a NamedTuple used from another module, pytorch#95858).
+WeightRate = NamedTuple("WeightRate", [("W", Tensor), ("W_f", Optional[Tensor])])
+WeightRate.__doc__ = """Time derivative of the network state under the complete adaptive law (module docstring)::
+
+        W   = Ŵ̇_i  = Γ_i (S z2i − σ_i |z2i| Ŵ_i − κ (Ŵ_i − Ŵ_f,i))   (*B, G, k, l)   (e-modification)
+        W_f = Ŵ̇_f,i = λ (Ŵ_i − Ŵ_f,i)                                 (*B, G, k, l)
+
+    ``W_f`` is None for ``adaptation="standard"`` (eq. 48 alone: no κ term and no filter state).
+    Returned by :meth:`RBFCompensator.rate` and the controllers' ``adapt_rate``.
+    """
 
 
 def corner_centres(d: int, dtype=torch.float64) -> torch.Tensor:
@@ -230,7 +252,8 @@ class GaussianRBF(nn.Module):
 
 
 class RBFCompensator(nn.Module):
-    """Adaptive RBF compensator: output ŴᵀS(Z) (eq. 46) and the update law (eq. 48).
+    """Adaptive RBF compensator: output ŴᵀS(Z) (eq. 46) and the adaptive law (eq. 48, optionally with
+    low-frequency learning; module docstring).
 
     Args:
         n_dof: n joints.
@@ -241,13 +264,15 @@ class RBFCompensator(nn.Module):
         gamma: Γ_i = gamma_i I, scalar or (n,) (paper 2-DOF: 100).
         sigma: leakage σ_i, scalar or (n,) (paper: 0.2).
         leakage: "e" (e-modification, default), "sigma" (σ-modification) or "none".
-        adapt: False freezes Ŵ (``step`` is then a no-op), e.g. for a pre-trained network.
+        adapt: False freezes Ŵ (``step`` is then a no-op, and the controllers' ``adapt_rate`` None), e.g.
+            for a pre-trained network.
         adaptation: "standard" (eq. 48) or "low_frequency" (module docstring), with
             ``lf_gain`` κ >= 0 and ``lf_bandwidth`` λ > 0 [rad/s].
 
     The forward contract: ``forward(signals) -> (out: (..., n), S: (..., G, l))`` where
-    ``signals`` maps the names in the input mode to (..., n) tensors. ``step(S, z2, dt)``
-    advances Ŵ by explicit Euler over one sample of length ``dt``.
+    ``signals`` maps the names in the input mode to (..., n) tensors. ``rate(S, z2, W, W_f)`` is the
+    adaptive law (a :class:`WeightRate`: Ŵ̇ and, for low-frequency learning, Ŵ̇_f), ``step(S, z2, dt)``
+    advances (Ŵ, Ŵ_f) by one explicit Euler step of that same law over one sample of length ``dt``.
     """
 
     def __init__(
@@ -345,22 +370,63 @@ class RBFCompensator(nn.Module):
         S = self.rbf(self.build_input(signals))
         return self.output(S), S
 
-    # -- adaptive law (eq. 48) -------------------------------------------------------------------
-    def rate(self, S: Tensor, z2: Tensor, W: Optional[Tensor] = None) -> Tensor:
-        """Ŵ̇ = Γ (S z2ᵀ − σ |z2| Ŵ) (e-mod) per group: (..., G, k, l). ``z2: (..., n)``. The eq. 48 rate
-        only: the low-frequency term needs the filter state Ŵ_f and is applied by :meth:`step`."""
-        W = self.W if W is None else W
+    # -- adaptive law (eq. 48 + low-frequency learning) ------------------------------------------------
+    def rate(self, S: Tensor, z2: Tensor, W: Optional[Tensor] = None, W_f: Optional[Tensor] = None) -> WeightRate:
+        """The adaptive law (module docstring) at the state (Ŵ, Ŵ_f): a :class:`WeightRate`.
+
+        ``WeightRate.W`` = Ŵ̇ = Γ (S z2ᵀ − σ |z2| Ŵ − κ (Ŵ − Ŵ_f)) per group (e-modification; σ Ŵ for
+        "sigma", no leakage for "none"; the κ term only for ``adaptation="low_frequency"``),
+        ``WeightRate.W_f`` = Ŵ̇_f = λ (Ŵ − Ŵ_f) (None for "standard"). Shapes: S (..., G, l), z2 (..., n),
+        W, W_f (*B, G, k, l); the rates broadcast to (..., G, k, l). With ``W=None`` the current Ŵ is used
+        (and the current Ŵ_f unless ``W_f`` is given). A continuous integrator (RK4) must carry Ŵ_f as state too: for a
+        low-frequency network an explicit ``W`` needs an explicit ``W_f`` (ValueError otherwise).
+        The same expression as :meth:`step` (one Euler step of this rate, to round-off).
+        """
+        if W is None:
+            W = self.W
+            if W_f is None:
+                W_f = self.W_f
+        elif self.low_frequency and W_f is None:
+            raise ValueError("RBFCompensator.rate: low-frequency adaptation integrates the filter state too; "
+                             "pass W_f with W")
+        Wd, Wfd = self._law(S, z2, W, W_f, 1.0, False)
+        return WeightRate(Wd, Wfd)
+
+    def _law(self, S: Tensor, z2: Tensor, W: Tensor, W_f: Optional[Tensor], h: float,
+             euler: bool) -> Tuple[Tensor, Optional[Tensor]]:
+        """The adaptive law, the one place it is written: keep·(Ŵ, Ŵ_f) + h·(Ŵ̇, Ŵ̇_f) with keep = 1 for
+        ``euler`` (one explicit Euler step of length h: :meth:`step`) and keep = 0 otherwise (h = 1:
+        the rate, :meth:`rate`). The Ŵ̇_f part is None for standard adaptation without ``euler``."""
+        # with b = Γ z2 (Γ > 0), keep·Ŵ + h Γ (S z2 − σ|z2| Ŵ) = Ŵ ⊙ (keep − h σ |b|) + h S ⊗ b: for the
+        # Euler step two passes over the (B, G, k, l) weights instead of six (the cost that dominates
+        # large batches), and h enters as the ops' scalar factor, so nothing depends on dt outside them
+        keep = 1.0 if euler else 0.0
         z2g = z2.reshape(z2.shape[:-1] + (self.G, self.k, 1))
-        r = S.unsqueeze(-2) * z2g
+        b = self.gamma * z2g
         if self.leakage == "e":
-            r = r - self.sigma * z2g.abs() * W
+            Wn = W * torch.rsub(self.sigma * b.abs(), keep, alpha=h)
         elif self.leakage == "sigma":
-            r = r - self.sigma * W
-        return self.gamma * r
+            Wn = W * torch.rsub(self.gamma * self.sigma, keep, alpha=h)
+        elif euler:
+            Wn = W
+        else:
+            Wn = torch.zeros_like(W)
+        Wf_n: Optional[Tensor] = W_f if euler else None  # standard adaptation: Ŵ_f is not part of the law
+        if self.low_frequency:
+            if W_f is None:
+                raise ValueError("RBFCompensator: low-frequency adaptation needs the filter state W_f")
+            # −h Γ κ (Ŵ − Ŵ_f) with the old Ŵ (explicit Euler), and Ŵ_f follows the old Ŵ at rate λ
+            hf = W - W_f
+            Wn = Wn - (h * self.lf_gain) * self.gamma * hf
+            if euler:
+                Wf_n = W_f + (h * self.lf_bandwidth) * hf
+            else:
+                Wf_n = (h * self.lf_bandwidth) * hf
+        return torch.addcmul(Wn, S.unsqueeze(-2), b, value=h), Wf_n
 
     @torch.jit.export
     def step(self, S: Tensor, z2: Tensor, dt: float) -> None:
-        """Euler step Ŵ ← Ŵ + dt Ŵ̇ over one sample (no-op when adaptation is off).
+        """Euler step (Ŵ, Ŵ_f) ← (Ŵ, Ŵ_f) + dt :meth:`rate` over one sample (no-op when adaptation is off).
 
         Out-of-place (Ŵ is re-bound, not mutated) so gradients flow through a rollout.
 
@@ -384,31 +450,15 @@ class RBFCompensator(nn.Module):
             self._update(S, z2, dt, False)
 
     def _update(self, S: Tensor, z2: Tensor, dt: float, check: bool) -> None:
-        # Ŵ + dt Γ (S z2 − σ|z2| Ŵ) = Ŵ ⊙ (1 − dt σ |b|) + dt S ⊗ b with b = Γ z2 (Γ > 0): two passes
-        # over the (B, G, k, l) weights instead of six (the cost that dominates large batches), and dt
-        # enters as the ops' scalar factor, so nothing depends on dt outside them
-        z2g = z2.reshape(z2.shape[:-1] + (self.G, self.k, 1))
-        b = self.gamma * z2g
-        if self.leakage == "e":
-            W = self.W * torch.rsub(self.sigma * b.abs(), 1.0, alpha=dt)
-        elif self.leakage == "sigma":
-            W = self.W * torch.rsub(self.gamma * self.sigma, 1.0, alpha=dt)
-        else:
-            W = self.W
-        if self.low_frequency:
-            # −dt Γ κ (Ŵ − Ŵ_f) with the old Ŵ (explicit Euler), then Ŵ_f follows the old Ŵ at rate λ
-            hf = self.W - self.W_f
-            W = W - (dt * self.lf_gain) * self.gamma * hf
-            W_f = self.W_f + (dt * self.lf_bandwidth) * hf
-        else:
-            W_f = self.W_f
-        W = torch.addcmul(W, S.unsqueeze(-2), b, value=dt)
+        # one explicit Euler step of the law (_law with keep = 1, h = dt), bit for bit the fused step
+        W, W_f = self._law(S, z2, self.W, self.W_f, dt, True)
         if not torch.jit.is_scripting():
             if check and not bool(torch.isfinite(W).all()):
                 raise ValueError("RBFCompensator.step: the update would make the network weights non-finite "
                                  "(overflow: check gamma and the input scales); weights left unchanged")
         self.W = W
-        self.W_f = W_f
+        if W_f is not None:
+            self.W_f = W_f
 
     @torch.jit.unused
     def _check_step(self, S: Tensor, z2: Tensor, dt: float) -> None:

@@ -3,8 +3,9 @@
 At each sample t_k the controller computes τ_k (and the adaptive-law input); τ_k is held over
 [t_k, t_k + dt) while the plant is advanced by one RK4 step with the force f taken at the RK4
 stage times; then Ŵ takes one Euler step (``controller.adapt(diag, dt)``). A continuous RK4 of
-the whole closed loop (controller re-evaluated at every stage, Ŵ integrated by RK4 as well) is
-the cross-check (:func:`rollout_continuous`).
+the whole closed loop (controller re-evaluated at every stage, Ŵ and the low-frequency filter
+state Ŵ_f integrated by RK4 as well, with the rate ``adapt`` steps: ``adapt_rate``, the same law
+and the same adaptation gate) is the cross-check (:func:`rollout_continuous`).
 
 Everything is differentiable (no in-place updates of the state), so gradients flow from the
 recorded errors back to gains, network parameters and initial states.
@@ -162,6 +163,18 @@ def _network(controller):
     return comps[0] if comps else None
 
 
+def _adaptive_law(controller, comp):
+    """The (sub)module whose ``adapt`` steps ``comp`` and whose ``adapt_rate`` gives that step's rate: the
+    controller itself or, under a wrapper (``GravityCompensated`` …), its inner controller. None when no
+    module adapts ``comp`` (a frozen network, a residual that ``adapt`` leaves alone): Ŵ is then held."""
+    if comp is None or not comp.adapt_enabled:
+        return None
+    for m in controller.modules():
+        if getattr(m, "compensator", None) is comp and callable(getattr(m, "adapt_rate", None)):
+            return m
+    return None
+
+
 def rollout(plant: Plant, controller, reference: Callable, force: Callable, q0: torch.Tensor, qd0: torch.Tensor,
             dt: float = 1e-3, t_final: float = 20.0, record_every: int = 1, reset: bool = True,
             progress: bool = False, desc: str = "rollout") -> RolloutResult:
@@ -244,45 +257,57 @@ def rollout(plant: Plant, controller, reference: Callable, force: Callable, q0: 
 
 def rollout_continuous(plant: Plant, controller, reference: Callable, force: Callable, q0: torch.Tensor,
                        qd0: torch.Tensor, dt: float = 1e-3, t_final: float = 20.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Continuous closed loop by RK4 on (q, q̇, Ŵ), the controller evaluated at every stage.
+    """Continuous closed loop by RK4 on (q, q̇, Ŵ, Ŵ_f), the controller evaluated at every stage.
 
-    Returns (t: (T+1,), q: (T+1, B, n), z1: (T+1, B, n)). The cross-check of :func:`rollout`.
+    The weights follow ``controller.adapt_rate(diag, Ŵ, Ŵ_f)``: the rate whose Euler step is
+    ``controller.adapt`` (the network's complete law, low-frequency term included, through the
+    controller's adaptation gate, e.g. ``BoundedABLFController(freeze_above=…)``), so this and
+    :func:`rollout` integrate the same closed loop and agree to O(dt). Ŵ_f is carried only for a
+    low-frequency network. Without an adapting network Ŵ is held.
+
+    Returns (t: (T+1,), q: (T+1, B, n), z1: (T+1, B, n)); afterwards the network holds the final
+    Ŵ (and Ŵ_f). The cross-check of :func:`rollout`.
     """
     n_steps = _num_steps(dt, t_final)
     q, qd, batch = _initial(controller, q0, qd0, reference, force)
     controller.reset(batch)
     comp = _network(controller)
-    adaptive = comp is not None and comp.adapt_enabled
+    law = _adaptive_law(controller, comp)
     W = comp.W if comp is not None else None
+    W_f = comp.W_f if law is not None and comp.low_frequency else None
     validate = controller.validate
     controller.validate = False
 
-    def deriv(t, q, qd, W):
+    def deriv(t, q, qd, W, W_f):
         q_r, qd_r, qdd_r = reference(t)
         if comp is not None:
             comp.W = W
         tau, diag = controller(q, qd, q_r, qd_r, qdd_r, force(t))
         qdd = plant.forward_dynamics(q, qd, tau, force(t))
-        Wd = comp.rate(diag.S, diag.z2, W) if adaptive else None
-        return qd, qdd, Wd, diag.z1
+        rate = law.adapt_rate(diag, W, W_f) if law is not None else None
+        return qd, qdd, rate, diag.z1
 
-    def axpy(W, h, Wd):
-        return W if Wd is None else W + h * Wd
+    def axpy(X, h, r, part: int):
+        return X if r is None or r[part] is None else X + h * r[part]
 
     ts, qs, z1s = [0.0], [q], []
     try:
         for k in range(n_steps):
             t = k * dt
-            v1, a1, w1, z1 = deriv(t, q, qd, W)
+            v1, a1, r1, z1 = deriv(t, q, qd, W, W_f)
             if k == 0:
                 z1s.append(z1)
-            v2, a2, w2, _ = deriv(t + dt / 2, q + dt / 2 * v1, qd + dt / 2 * a1, axpy(W, dt / 2, w1))
-            v3, a3, w3, _ = deriv(t + dt / 2, q + dt / 2 * v2, qd + dt / 2 * a2, axpy(W, dt / 2, w2))
-            v4, a4, w4, _ = deriv(t + dt, q + dt * v3, qd + dt * a3, axpy(W, dt, w3))
+            v2, a2, r2, _ = deriv(t + dt / 2, q + dt / 2 * v1, qd + dt / 2 * a1, axpy(W, dt / 2, r1, 0),
+                                  axpy(W_f, dt / 2, r1, 1))
+            v3, a3, r3, _ = deriv(t + dt / 2, q + dt / 2 * v2, qd + dt / 2 * a2, axpy(W, dt / 2, r2, 0),
+                                  axpy(W_f, dt / 2, r2, 1))
+            v4, a4, r4, _ = deriv(t + dt, q + dt * v3, qd + dt * a3, axpy(W, dt, r3, 0), axpy(W_f, dt, r3, 1))
             q = q + dt / 6 * (v1 + 2 * v2 + 2 * v3 + v4)
             qd = qd + dt / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
-            if adaptive:
-                W = W + dt / 6 * (w1 + 2 * w2 + 2 * w3 + w4)
+            if law is not None:
+                W = W + dt / 6 * (r1.W + 2 * r2.W + 2 * r3.W + r4.W)
+                if W_f is not None:
+                    W_f = W_f + dt / 6 * (r1.W_f + 2 * r2.W_f + 2 * r3.W_f + r4.W_f)
             ts.append((k + 1) * dt)
             qs.append(q)
             z1s.append(q - reference((k + 1) * dt)[0])
@@ -290,6 +315,8 @@ def rollout_continuous(plant: Plant, controller, reference: Callable, force: Cal
         controller.validate = validate
         if comp is not None:
             comp.W = W
+            if W_f is not None:
+                comp.W_f = W_f
     return torch.tensor(ts, dtype=q.dtype), torch.stack(qs), torch.stack(z1s)
 
 
