@@ -5,7 +5,7 @@
 """
 
 from .barrier import AsymmetricBarrier
-from .contract import DIAG_FIELDS, ControlDiag, ControlModule, diag_with
+from .contract import DIAG_FIELDS, ControlDiag, ControlModule, diag_with, tracking_diag
 from .controllers import (
     PINV_MODES,
     ABLFController,
@@ -19,6 +19,8 @@ from .controllers import (
 )
 from .rbf import CENTRE_LAYOUTS, INPUT_MODES, LAYOUTS, LEAKAGES, GaussianRBF, RBFCompensator, corner_centres, grid_centres
 from .rbf import WeightRate
+from .registry import (ControllerContext, ControllerSpec, PluginError, build_controller, controller_names,
+                       load_plugins, register_controller, registered_controllers, resolve_controllers)
 from .saturation import TorqueSaturation
 
 __all__ = [
@@ -26,6 +28,16 @@ __all__ = [
     "ControlDiag",
     "DIAG_FIELDS",
     "diag_with",
+    "tracking_diag",
+    "register_controller",
+    "registered_controllers",
+    "controller_names",
+    "resolve_controllers",
+    "build_controller",
+    "load_plugins",
+    "ControllerContext",
+    "ControllerSpec",
+    "PluginError",
     "AsymmetricBarrier",
     "ABLFController",
     "AdaptiveNNController",
