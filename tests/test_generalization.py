@@ -26,6 +26,7 @@ def trained(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_warmstart_cli_outputs(trained):
     from torch_hri.inner.rbf import RBFCompensator
 
@@ -54,6 +55,7 @@ def test_warmstart_cli_outputs(trained):
     assert torch.equal(ck2["networks"]["eq47"]["state_dict"]["W"], ck["networks"]["eq47"]["state_dict"]["W"])
 
 
+@pytest.mark.slow
 def test_frozen_network_lowers_the_heldout_error(trained, tmp_path):
     from torch_hri.experiments.generalization import main
 

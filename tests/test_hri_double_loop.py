@@ -32,6 +32,7 @@ def demo(tmp_path_factory):
     return out, json.loads((out / "result.json").read_text())
 
 
+@pytest.mark.slow
 def test_reduced_demo_writes_everything(demo):
     out, res = demo
     for name in ("report.md", "result.json", "config.yaml", "checkpoint.pt", "fig16_interaction_force.png",
@@ -51,6 +52,7 @@ def test_reduced_demo_writes_everything(demo):
     assert res["warnings"] == []  # clean rank, converged, finite, noise-free sensor: nothing to flag
 
 
+@pytest.mark.slow
 def test_bounds_and_limits_held(demo):
     _, res = demo
     s = res["summary"]
@@ -62,6 +64,7 @@ def test_bounds_and_limits_held(demo):
         assert p["tcp_tracking_error_rms_m"] < 5e-4
 
 
+@pytest.mark.slow
 def test_learned_impedance_is_near_the_model_optimum(demo):
     """Even from 3 s of data the x and z damping/stiffness land near the DARE optimum (docs/hri_demo.md)."""
     _, res = demo
@@ -74,6 +77,7 @@ def test_learned_impedance_is_near_the_model_optimum(demo):
     assert all(res["impedance"][ax]["model"]["stiffness"] > 0 for ax in ("x", "y", "z"))
 
 
+@pytest.mark.slow
 def test_checkpoint_round_trip(demo):
     out, res = demo
     cfg, adm, comp, ck = load_checkpoint(out / "checkpoint.pt")
@@ -179,6 +183,7 @@ def test_yaml_config_equals_the_dataclass_defaults():
     assert load_config(HRIDemoConfig, config_path("hri_demo.yaml")) == HRIDemoConfig()
 
 
+@pytest.mark.slow
 def test_indirect_method_runs_in_the_demo(tmp_path):
     """outer.method=indirect: the identified window model's DARE gives the law; its own warnings are reported."""
     out = tmp_path / "ind"
@@ -191,6 +196,7 @@ def test_indirect_method_runs_in_the_demo(tmp_path):
     assert isinstance(res["warnings"], list) and all(w.startswith("axis ") for w in res["warnings"])
 
 
+@pytest.mark.slow
 def test_demo_with_sensing_on(demo, tmp_path, capsys):
     """sensing.enabled: the controller sees the JointSensor's readings and its torque goes through the command
     path (the model-derived, lag-aware inner gains of configs/hri_demo_sensing.yaml); the run keeps its bounds

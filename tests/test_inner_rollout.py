@@ -80,7 +80,7 @@ def test_gain_and_width_gradients_match_finite_differences():
     assert float(grads[0].abs().max()) > 1e-5
 
 
-@pytest.mark.parametrize("name", ["ablf_no_nn", "model_based", "ablf_nn"])
+@pytest.mark.parametrize("name", ["ablf_no_nn", "model_based", pytest.param("ablf_nn", marks=pytest.mark.slow)])
 def test_sampled_data_matches_continuous_and_converges_in_dt(paper, name):
     arm = build_arm(paper)
     ctrl = build_controller(name, paper, arm)
@@ -157,6 +157,7 @@ def test_initial_state_outside_barrier_is_an_error(paper):
         rollout(arm, ctrl, ref, PaperForce(), Q0, QD0, 0.0, 0.1)
 
 
+@pytest.mark.slow
 def test_nn_ablation_ours_vs_paper_layout(ours, paper):
     """Ours: removing ŴᵀS makes the late error clearly worse on every joint. Paper layout: the
     network is inert (docs/paper_notes.md §2.6), removing it changes practically nothing."""

@@ -12,6 +12,7 @@ KEYS = {"average_error", "error_variance", "max_abs_error", "bounds_held", "join
         "velocity_limit_violations"}
 
 
+@pytest.mark.slow
 def test_short_run_writes_the_contract(tmp_path):
     out = tmp_path / "run"
     rc = run_cli(panda_tracking.main, ["--config", "configs/panda_tracking.yaml", "--out", str(out),

@@ -193,6 +193,7 @@ def local_ray():
     ray.shutdown()
 
 
+@pytest.mark.slow
 def test_ray_gives_the_local_records_bit_for_bit(tmp_path, local_ray, capsys):
     args = PANDA + ["--trials", "4", "--batch", "2"]
     assert run_cli(panda_trials.main, args + ["--out", str(tmp_path / "l")]) == 0, capsys.readouterr().err

@@ -68,6 +68,7 @@ def test_unseen_arm_runs_with_the_default_config(tmp_path, one_thread):
     assert ablf["average_error"] <= 0.5 * pd["average_error"]
 
 
+@pytest.mark.slow
 def test_bad_inputs_are_one_line_errors_before_any_file(tmp_path):
     out = tmp_path / "never"
     with pytest.raises(ValueError, match=r"pd\.K: expected 6 values"):
@@ -103,6 +104,7 @@ def test_shipped_ur5e_config_is_the_robot_agnostic_default():
     assert len(PER_JOINT_KEYS) == 10
 
 
+@pytest.mark.slow
 def test_double_loop_demo_runs_on_the_ur5e_with_the_default_config(tmp_path, one_thread):
     """The shipped demo config (Panda inner gains) with --robot: the gains are derived for the arm."""
     from torch_hri.cli import run_cli
