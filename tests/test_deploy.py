@@ -398,6 +398,7 @@ def test_scenario_noise_and_segments_are_seeded_and_scripted():
     assert not torch.equal(other[1], runs[0][:1, 3:])
 
 
+@pytest.mark.slow
 def test_export_cli_writes_replayable_modules_and_check_rejects_a_tampered_csv(tmp_path, capsys):
     out = tmp_path / "exp"
     argv = ["--out", str(out), "--set", "phases.segment=0.1", "--set", "phases.collect=0.1",

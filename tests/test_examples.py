@@ -49,7 +49,7 @@ def _scipy_discounted_gain(res: dict) -> np.ndarray:
     return np.linalg.solve(R + Bs.T @ P @ Bs, Bs.T @ P @ As)  # ũ = −Kx̃ ⇔ u = −Kx in the original scale
 
 
-@pytest.mark.parametrize("method", ["vi", "pi"])
+@pytest.mark.parametrize("method", ["vi", pytest.param("pi", marks=pytest.mark.slow)])
 def test_opfb_own_model_learns_the_scipy_dare_gain(tmp_path, method):
     out = tmp_path / "opfb"
     stdout = _run("opfb_own_model.py", tmp_path / "cwd", "--out", str(out), "--episodes", "4", "--steps", "200",
@@ -70,11 +70,13 @@ def test_opfb_own_model_learns_the_scipy_dare_gain(tmp_path, method):
     assert np.abs(np.linalg.eigvals(A - B @ K_learned)).max() < 0.999
 
 
+@pytest.mark.slow
 def test_opfb_own_model_default_out_is_relative_to_the_cwd(tmp_path):
     _run("opfb_own_model.py", tmp_path, "--episodes", "3", "--steps", "200", "--method", "pi")
     assert (tmp_path / "runs" / "example_opfb_own_model" / "result.json").is_file()
 
 
+@pytest.mark.slow
 def test_own_controller_panda_runs_in_table_ii(tmp_path):
     out = tmp_path / "ct"
     stdout = _run("own_controller_panda.py", tmp_path / "cwd", "--out", str(out), "--t-final", "0.5")
@@ -93,6 +95,7 @@ def test_own_controller_panda_runs_in_table_ii(tmp_path):
     assert "example_ct" in (out / "config.yaml").read_text()
 
 
+@pytest.mark.slow
 def test_tensorboard_run_writes_and_reads_back_the_scalars(tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 

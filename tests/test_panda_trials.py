@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from torch_hri.experiments import panda_trials as panda_trials
 from torch_hri.cli import run_cli
 
@@ -32,6 +34,7 @@ def test_bad_arguments(tmp_path, capsys):
     assert "--init-fraction" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_breaking_trial_is_recorded_and_the_run_goes_on(tmp_path, capsys):
     """Large forces breach the barrier of one trial; its torque turns non-finite. The trial is recorded
     with its cause, the batch's other trials are kept, the run exits 0 and a resume reproduces it."""

@@ -209,6 +209,7 @@ def test_ray_gives_the_local_records_bit_for_bit(tmp_path, local_ray, capsys):
     assert ir["backend"] == "ray" and _same(ir, il)
 
 
+@pytest.mark.slow
 def test_ray_records_a_failing_shard_and_keeps_the_others(local_ray):
     def fail_on_odd(payload, shard):  # a local function: Ray ships it by value (the test module is not importable there)
         if shard.index % 2:

@@ -55,6 +55,7 @@ def _menagerie_like(tmp_path):
     return p
 
 
+@pytest.mark.slow
 def test_unseen_arm_runs_with_the_default_config(tmp_path, one_thread):
     arm = _menagerie_like(tmp_path)
     out = tmp_path / "run"
