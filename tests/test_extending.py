@@ -162,3 +162,22 @@ def test_the_override_reaches_inside_controller_options():
     assert cfg.controller_options == {"my_pd": {"omega": 20, "zeta": 0.7}}
     with pytest.raises(ConfigError, match="unknown config key 'controller_optionz.my_pd.omega'"):
         apply_overrides(InnerLoopConfig(), ["controller_optionz.my_pd.omega=20"])
+
+
+def test_inner_eval_cli_runs_the_plugin_in_the_scenario_and_the_trials(tmp_path, plugin_file):
+    """``torch-hri inner eval --plugin`` end to end, randomized trials included: the trial shards build
+    the plugin from the run's config (its absolute ``plugins`` path), not from this process's state."""
+    from torch_hri.cli import run_cli
+    from torch_hri.experiments import inner_eval
+
+    out = tmp_path / "run"
+    rc = run_cli(inner_eval.main, ["--config", "configs/inner_2dof_paper.yaml", "--plugin", str(plugin_file),
+                                   "--set", "controllers=[pd,my_pd]", "--set", "sim.t_final=0.3", "--set", "plots=false",
+                                   "--set", "tb_every=0", "--no-progress", "--trials", "4", "--trials-t-final", "0.2",
+                                   "--out", str(out)])
+    assert rc == 0
+    res = json.loads((out / "result.json").read_text())
+    assert list(res["controllers"]) == ["pd", "my_pd"] and list(res["trials"]["controllers"]) == ["pd", "my_pd"]
+    late = res["controllers"]["my_pd"]["mean_abs_z1_late"]
+    assert all(0 <= x < 0.2 for x in late)
+    assert res["config"]["plugins"] == [str(plugin_file.resolve())]
