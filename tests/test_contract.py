@@ -354,8 +354,13 @@ def _load_docs_plugin() -> None:
     import tempfile
     from pathlib import Path
 
+    import os
+
     doc = (Path(__file__).resolve().parents[1] / "docs" / "extending.md").read_text()
-    path = Path(tempfile.mkdtemp(prefix="torch_hri_plugin_")) / "my_laws.py"
+    # one path per test process, shared with tests/test_extending.py: a plugin loads once per path, and
+    # the same name from a second file would be refused as taken
+    path = Path(tempfile.gettempdir()) / f"torch_hri_docs_plugin_{os.getpid()}" / "my_laws.py"
+    path.parent.mkdir(exist_ok=True)
     path.write_text(re.findall(r"```python\n(.*?)```", doc, re.S)[0])
     registry.load_plugins([str(path)])
 

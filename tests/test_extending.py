@@ -36,8 +36,14 @@ def _commands() -> list[list[str]]:
 
 
 @pytest.fixture(scope="module")
-def plugin_file(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("plugin") / "my_laws.py"
+def plugin_file() -> Path:
+    """The docs plugin at the one path per test process that tests/test_contract.py also loads (a
+    second file registering ``my_pd`` would be refused as a taken name)."""
+    import os
+    import tempfile
+
+    path = Path(tempfile.gettempdir()) / f"torch_hri_docs_plugin_{os.getpid()}" / "my_laws.py"
+    path.parent.mkdir(exist_ok=True)
     path.write_text(plugin_source())
     registry.load_plugins([str(path)])
     return path
