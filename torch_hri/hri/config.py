@@ -10,6 +10,7 @@ import math
 from typing import Optional
 
 from ..config import OutputSection
+from ..outer.config import resolved_gamma  # the one γ resolution, re-exported for the demo's outer: section
 from ..robots.perturb import PlantSection
 from ..sim.sensing import PerJoint, SensingSection
 
@@ -247,6 +248,3 @@ def validate_config(cfg: HRIDemoConfig, dt: float = 1e-3) -> None:
         _bad("output.log_every", "log_every and tb_every must be >= 1")
 
 
-def resolved_gamma(o: OuterLoopConfig) -> float:
-    """γ = exp(−β h) from the per-second rate β, else the per-sample γ."""
-    return math.exp(-o.discount_rate * o.h) if o.discount_rate is not None else o.gamma

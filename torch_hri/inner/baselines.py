@@ -35,9 +35,6 @@ FRANKA_K = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)
 FRANKA_D = (50.0, 50.0, 50.0, 20.0, 20.0, 20.0, 10.0)
 
 
-def _vec(name: str, x, n: int, dtype, positive: bool = True) -> torch.Tensor:
-    return per_joint(name, x, n, dtype, sign="nonnegative" if positive else "any")
-
 
 def _check_inner(inner, wrapper: str) -> None:
     if not isinstance(inner, ControlModule):
@@ -60,10 +57,10 @@ class PDGravity(ControlModule):
         super().__init__(int(model.n_dof), validate)
         self.model = model
         n = self.n_dof
-        self.register_buffer("K", _vec("K", K, n, dtype))
-        self.register_buffer("D", _vec("D", D, n, dtype))
+        self.register_buffer("K", per_joint("K", K, n, dtype, sign="nonnegative"))
+        self.register_buffer("D", per_joint("D", D, n, dtype, sign="nonnegative"))
         self.register_buffer("torque_limit", torch.full((n,), float("inf"), dtype=dtype) if torque_limit is None
-                             else _vec("torque_limit", torque_limit, n, dtype))
+                             else per_joint("torque_limit", torque_limit, n, dtype, sign="nonnegative"))
         self.gravity_compensation = gravity_compensation
 
     def check_inputs(self, q, qd, q_r, qd_r, qdd_r, f) -> None:
@@ -110,8 +107,8 @@ class PIDGravity(PDGravity):
     def __init__(self, model: DynamicModel, K_I, K=FRANKA_K, D=FRANKA_D, i_max=0.05, torque_limit=None,
                  gravity_compensation: bool = True, validate: bool = True, dtype=torch.float64) -> None:
         super().__init__(model, K, D, torque_limit, gravity_compensation, validate, dtype)
-        self.register_buffer("K_I", _vec("K_I", K_I, self.n_dof, dtype))
-        self.register_buffer("i_max", _vec("i_max", i_max, self.n_dof, dtype))
+        self.register_buffer("K_I", per_joint("K_I", K_I, self.n_dof, dtype, sign="nonnegative"))
+        self.register_buffer("i_max", per_joint("i_max", i_max, self.n_dof, dtype, sign="nonnegative"))
         self.integral = torch.zeros(self.n_dof, dtype=dtype)
 
     def forward(self, q: Tensor, qd: Tensor, q_r: Tensor, qd_r: Tensor, qdd_r: Tensor,

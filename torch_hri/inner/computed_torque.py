@@ -27,9 +27,6 @@ from .rbf import RBFCompensator
 __all__ = ["NominalComputedTorque"]
 
 
-def _vec(name: str, x, n: int, dtype) -> torch.Tensor:
-    return per_joint(name, x, n, dtype, sign="nonnegative")
-
 
 class NominalComputedTorque(ControlModule):
     """PD + the nominal model's inverse dynamics at the reference acceleration (module docstring).
@@ -57,13 +54,13 @@ class NominalComputedTorque(ControlModule):
             if residual.inputs != "paper":
                 raise ValueError(f"residual: expected input mode 'paper' (Z = [q, q̇, q̇, q̈_r]), got {residual.inputs!r}")
         self.residual = residual
-        self.register_buffer("K", _vec("K", K, n, dtype))
-        self.register_buffer("D", _vec("D", D, n, dtype))
+        self.register_buffer("K", per_joint("K", K, n, dtype, sign="nonnegative"))
+        self.register_buffer("D", per_joint("D", D, n, dtype, sign="nonnegative"))
         damping = getattr(model, "damping", None)
         self.register_buffer("damping", torch.as_tensor(damping, dtype=dtype).clone()
                              if damping_compensation and damping is not None else torch.zeros(n, dtype=dtype))
         self.register_buffer("torque_limit", torch.full((n,), float("inf"), dtype=dtype) if torque_limit is None
-                             else _vec("torque_limit", torque_limit, n, dtype))
+                             else per_joint("torque_limit", torque_limit, n, dtype, sign="nonnegative"))
         self.force_compensation = force_compensation
 
     def check_inputs(self, q, qd, q_r, qd_r, qdd_r, f) -> None:

@@ -81,9 +81,6 @@ def jacobian_transpose_times(robot: KinematicModel, q: torch.Tensor, f: torch.Te
     return (f.unsqueeze(-2) @ robot.jacobian(q)).squeeze(-2)
 
 
-def _per_joint(name: str, x, n: int, dtype, positive: bool = True) -> torch.Tensor:
-    return per_joint(name, x, n, dtype, sign="positive" if positive else "any")
-
 
 class InnerController(ControlModule):
     """Base of the robot-model controllers: the injected robot, optional barrier and saturation,
@@ -160,8 +157,8 @@ class InnerController(ControlModule):
 class _GainsMixin:
     def _init_gains(self, k_i, K2, dtype):
         n = self.n_dof
-        self.log_k_i = nn.Parameter(torch.log(_per_joint("k_i", k_i, n, dtype)), requires_grad=False)
-        self.log_K2 = nn.Parameter(torch.log(_per_joint("K2", K2, n, dtype)), requires_grad=False)
+        self.log_k_i = nn.Parameter(torch.log(per_joint("k_i", k_i, n, dtype, sign="positive")), requires_grad=False)
+        self.log_K2 = nn.Parameter(torch.log(per_joint("K2", K2, n, dtype, sign="positive")), requires_grad=False)
 
     @property
     def k_i(self) -> Tensor:
@@ -452,8 +449,8 @@ class PDController(InnerController):
                  barrier: Optional[AsymmetricBarrier] = None, torque_limit=None, validate: bool = True,
                  dtype: torch.dtype = torch.float64) -> None:
         super().__init__(robot, barrier, torque_limit, validate, dtype)
-        self.register_buffer("Kp", _per_joint("Kp", Kp, self.n_dof, dtype))
-        self.register_buffer("Kd", _per_joint("Kd", Kd, self.n_dof, dtype))
+        self.register_buffer("Kp", per_joint("Kp", Kp, self.n_dof, dtype, sign="positive"))
+        self.register_buffer("Kd", per_joint("Kd", Kd, self.n_dof, dtype, sign="positive"))
 
     def forward(self, q: Tensor, qd: Tensor, q_r: Tensor, qd_r: Tensor, qdd_r: Tensor,
                 f: Tensor) -> Tuple[Tensor, ControlDiag]:

@@ -71,8 +71,10 @@ class OPFBConfig:
     eval_windows: int = 1024      # held-out consistent windows for the value/policy metrics
 
 
-def resolved_gamma(cfg: OPFBConfig) -> float:
-    """γ, from the per-second rate when given: γ = exp(−β h)."""
+def resolved_gamma(cfg) -> float:
+    """The per-sample discount γ of an outer-loop config: γ = exp(−β h) from the per-second rate
+    β = ``cfg.discount_rate`` when it is set, else ``cfg.gamma``. Any config with ``gamma``,
+    ``discount_rate`` and ``h`` (:class:`OPFBConfig`, the demo's ``outer:`` section) resolves here."""
     if cfg.discount_rate is not None:
         return math.exp(-cfg.discount_rate * cfg.h)
     return cfg.gamma
