@@ -43,6 +43,8 @@ from torch_hri.inner.baselines import GravityCompensated, PDGravity
 from torch_hri.cli import experiment_parser
 from torch_hri.config import OutputSection, config_from_args, to_dict
 from torch_hri.inner import ABLFController, AsymmetricBarrier
+from torch_hri.inner.registry import ControllerContext, _register_builtin, load_plugins, resolve_controllers
+from torch_hri.inner.registry import build_controller as registry_build
 from torch_hri.runs import prepare_run_dir, provenance
 from torch_hri.io import atomic_torch_save, atomic_write_json, atomic_write_text, safe_torch_load
 from torch_hri.learning import NominalComputedTorque, PlantConfig, load_checkpoint, load_compensator, make_disturbance, make_plant
@@ -101,6 +103,9 @@ class OutputConfig(OutputSection):
 @dataclasses.dataclass
 class GeneralizationConfig:
     controllers: list[str] = dataclasses.field(default_factory=lambda: list(CONTROLLERS))
+    # options of registered controllers that take them, {name: {key: value}} (torch_hri.inner.registry)
+    controller_options: dict = dataclasses.field(default_factory=dict)
+    plugins: list[str] = dataclasses.field(default_factory=list)  # plugin files (--plugin FILE.py) defining controllers
     plant: PlantConfig = dataclasses.field(default_factory=PlantConfig)
     task: TaskConfig = dataclasses.field(default_factory=TaskConfig)
     pd: PDConfig = dataclasses.field(default_factory=PDConfig)
@@ -115,9 +120,8 @@ class GeneralizationConfig:
     def validate(self) -> None:
         """Raise ValueError for an empty or unknown controller list, ``task.t_final`` <= 0,
         ``first_window_s`` outside (0, task.t_final], or adaptive gamma <= 0 / sigma < 0 (called by :func:`main`)."""
-        bad = [c for c in self.controllers if c not in CONTROLLERS]
-        if bad or not self.controllers:
-            raise ValueError(f"controllers: unknown {bad}; valid: {list(CONTROLLERS)}")
+        load_plugins(self.plugins)
+        resolve_controllers(self.controllers, "generalization", self.controller_options)
         if not self.task.t_final > 0:
             raise ValueError(f"task.t_final: must be > 0, got {self.task.t_final}")
         if not 0 < self.first_window_s <= self.task.t_final:
@@ -126,11 +130,33 @@ class GeneralizationConfig:
             raise ValueError("adaptive.gamma must be > 0 and adaptive.sigma >= 0")
 
 
+#: the study's controllers that load a network from --checkpoint, and which network of the file
+NEEDS_CHECKPOINT = {"nominal_ct_frozen_nn": "residual", "ablf_frozen_nn": "eq47", "ablf_nn_warm": "eq47",
+                    "ablf_nn_cold": "eq47"}
+
+
 def build_controller(name: str, cfg: GeneralizationConfig, panda: Panda, barrier: AsymmetricBarrier,
                      checkpoint: Optional[str]):
-    """One controller by name (module docstring); networks come from ``checkpoint``."""
+    """One registered controller by name (:mod:`torch_hri.inner.registry`, dialect "generalization":
+    the study's variants of the module docstring, or a plugin's); networks come from ``checkpoint``."""
+    load_plugins(cfg.plugins)
+    options = resolve_controllers([name], "generalization", cfg.controller_options)
+    ctx = ControllerContext(robot=panda, dialect="generalization", config=cfg, barrier=barrier, checkpoint=checkpoint,
+                            validate=False)
+    return registry_build(name, ctx, options[name])
+
+
+def _study_controller(name: str):
+    def build(ctx: ControllerContext, _):
+        return _build_study_controller(name, ctx.config, ctx.robot, ctx.barrier, ctx.checkpoint)
+
+    return build
+
+
+def _build_study_controller(name: str, cfg: GeneralizationConfig, panda: Panda, barrier: AsymmetricBarrier,
+                            checkpoint: Optional[str]):
     lim = panda.torque_limit
-    needs = {"nominal_ct_frozen_nn": "residual", "ablf_frozen_nn": "eq47", "ablf_nn_warm": "eq47", "ablf_nn_cold": "eq47"}
+    needs = NEEDS_CHECKPOINT
     comp = None
     if name in needs:
         if checkpoint is None:
@@ -153,6 +179,15 @@ def build_controller(name: str, cfg: GeneralizationConfig, panda: Panda, barrier
     if name == "ablf_nominal_gravity":
         return GravityCompensated(ablf, panda)
     return ablf
+
+
+_STUDY = {"pd": "PD + nominal gravity (franka_ros gains)", "nominal_ct": "nominal computed torque",
+          "nominal_ct_frozen_nn": "nominal computed torque + the frozen residual network",
+          "ablf_no_nn": "ABLF without a network", "ablf_frozen_nn": "ABLF + the frozen fitted eq. 47 network",
+          "ablf_nn_warm": "ABLF + the fitted network, adapting", "ablf_nn_cold": "ABLF + the network from zero, adapting",
+          "ablf_nominal_gravity": "ABLF + nominal gravity"}
+for _name in CONTROLLERS:
+    _register_builtin(_name, {"generalization": _study_controller(_name)}, _STUDY[_name])
 
 
 def run_one(name: str, controller, plant, ref, barrier, cfg: GeneralizationConfig, writer=None):
@@ -287,11 +322,15 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         ValueError: if ``--out`` is a file or not writable, or a network controller is named without ``--checkpoint``.
         FileNotFoundError: if the checkpoint does not exist (checked before any simulation).
     """
-    parser = experiment_parser(prog or "python -m eval.panda_generalization", __doc__, default_config=None)
+    parser = experiment_parser(prog or "python -m eval.panda_generalization", __doc__, default_config=None,
+                               plugins=True)
     parser.add_argument("--checkpoint", default=None, help="rbf.pt written by train.rbf_warmstart")
     args = parser.parse_args(argv)
     cfg = config_from_args(GeneralizationConfig, args)
     cfg.validate()
+    missing = [n for n in cfg.controllers if n in NEEDS_CHECKPOINT and args.checkpoint is None]
+    if missing:  # before --out is touched
+        raise ValueError(f"controller {missing[0]!r} needs --checkpoint")
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     fit_metrics = None

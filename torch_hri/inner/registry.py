@@ -32,7 +32,9 @@ robot (the task's reference, the barrier, the control period) may define a class
 
 The shipped controllers are registered here too, each with one builder per config dialect it is
 built from (``"arm"``: :mod:`torch_hri.experiments.arm_tracking`'s sections; ``"two_link"``:
-:mod:`torch_hri.inner.config`'s); a plugin controller is built the same way in every dialect.
+:mod:`torch_hri.inner.config`'s; ``"generalization"``: the study variants of
+:mod:`torch_hri.experiments.generalization`, registered by that module); a plugin controller is built
+the same way in every dialect.
 
 A plugin file is Python code and runs with your permissions: load only files you trust.
 """
@@ -87,6 +89,7 @@ class ControllerContext:
         dt: the control period [s].
         validate: whether the controllers check their inputs in eager ``forward``.
         oracle_model: the true plant dynamics for the model-based oracle (two-link dialect), or None.
+        checkpoint: a network checkpoint file the command was given (the generalisation study), or None.
     """
 
     robot: Any
@@ -98,6 +101,7 @@ class ControllerContext:
     dt: float = 1e-3
     validate: bool = True
     oracle_model: Any = None
+    checkpoint: Optional[str] = None
 
 
 @dataclasses.dataclass(frozen=True)
