@@ -109,7 +109,7 @@ def test_options_are_validated_like_config_sections(plugin_file):
         registry.resolve_controllers(["pd", "my_law"], "arm")
     with pytest.raises(ValueError, match=r"controllers: 'pd' listed twice"):
         registry.resolve_controllers(["pd", "pd"], "arm")
-    with pytest.raises(ValueError, match=r"unknown controller 'pid'"):  # pid exists for the arms only
+    with pytest.raises(ValueError, match=r"controller 'pid' is not built by this command"):  # pid: the arms only
         registry.resolve_controllers(["pid"], "two_link")
     opts = registry.resolve_controllers(["pd", "my_pd"], "arm", {"my_pd": {"omega": 12}})
     assert opts["pd"] is None and opts["my_pd"].omega == 12.0 and opts["my_pd"].zeta == 1.0
@@ -125,7 +125,7 @@ def test_a_constructor_that_raises_names_the_controller_and_its_file(plugin_file
 def test_broken_plugins_are_one_line_errors_naming_the_file(tmp_path):
     bad = tmp_path / "bad.py"
     bad.write_text("import torch\nraise RuntimeError('no robot\\nhere')\n")
-    with pytest.raises(registry.PluginError, match=r"^--plugin: '.*bad\.py' failed to import: RuntimeError: no robot here$"):
+    with pytest.raises(registry.PluginError, match=r"^plugins: '.*bad\.py' failed to import: RuntimeError: no robot here$"):
         registry.load_plugins([str(bad)])
     empty = tmp_path / "empty.py"
     empty.write_text("x = 1\n")
@@ -140,7 +140,7 @@ def test_broken_plugins_are_one_line_errors_naming_the_file(tmp_path):
     taken = tmp_path / "taken.py"
     taken.write_text("from torch_hri.inner import ControlModule, register_controller\n"
                      "@register_controller('pd')\nclass P(ControlModule):\n    pass\n")
-    with pytest.raises(registry.PluginError, match="'pd' is already registered by torch_hri"):
+    with pytest.raises(registry.PluginError, match="'pd' is a shipped controller and cannot be replaced"):
         registry.load_plugins([str(taken)])
     assert registry.controller_spec("pd").origin == "torch_hri"  # the shipped one is untouched
 
@@ -187,3 +187,65 @@ def test_inner_eval_cli_runs_the_plugin_in_the_scenario_and_the_trials(tmp_path,
     late = res["controllers"]["my_pd"]["mean_abs_z1_late"]
     assert all(0 <= x < 0.2 for x in late)
     assert res["config"]["plugins"] == [str(plugin_file.resolve())]
+
+
+def _write(tmp_path, name: str, body: str) -> Path:
+    path = tmp_path / name
+    path.write_text("import torch\nfrom dataclasses import dataclass\n"
+                    "from torch_hri.inner import ControlModule, register_controller, tracking_diag\n" + body)
+    return path
+
+
+def test_a_plugin_that_exits_or_replaces_a_shipped_controller_is_refused_and_rolled_back(tmp_path):
+    exits = _write(tmp_path, "exits.py", "@register_controller('exits_law')\nclass L(ControlModule):\n    pass\n"
+                                         "raise SystemExit(0)\n")
+    with pytest.raises(registry.PluginError, match=r"failed to import: SystemExit"):
+        registry.load_plugins([str(exits)])
+    assert "exits_law" not in registry.controller_names()  # the half-imported file left nothing behind
+    swap = _write(tmp_path, "swap.py", "@register_controller('pd', replace=True)\nclass P(ControlModule):\n    pass\n")
+    with pytest.raises(registry.PluginError, match="'pd' is a shipped controller and cannot be replaced"):
+        registry.load_plugins([str(swap)])
+    assert registry.controller_spec("pd").origin == "torch_hri"
+
+
+def test_options_of_an_unlisted_controller_are_an_error(plugin_file):
+    with pytest.raises(ValueError, match=r"controller_options\.my_pd: 'my_pd' is not in controllers .*unused"):
+        registry.resolve_controllers(["pd"], "arm", {"my_pd": {"omega": 5.0}})
+    with pytest.raises(ValueError, match=r"'model_based' is not built by this command \(it is built by the two_link"):
+        registry.resolve_controllers(["model_based"], "arm")
+
+
+def test_a_plugin_that_breaks_the_contract_is_refused_before_out_exists(tmp_path):
+    from torch_hri.cli import run_cli
+    from torch_hri.experiments import inner_eval
+
+    bad = _write(tmp_path, "bad.py", "@register_controller('short_tau')\nclass S(ControlModule):\n"
+                                     "    def __init__(self, robot, options):\n        super().__init__(robot.n_dof)\n"
+                                     "    def forward(self, q, qd, q_r, qd_r, qdd_r, f):\n"
+                                     "        return q[..., :-1], tracking_diag(q - q_r, qd - qd_r, qd_r, qdd_r)\n")
+    out = tmp_path / "run"
+    args = ["--plugin", str(bad), "--set", "controllers=[short_tau]", "--set", "plots=false", "--no-progress",
+            "--out", str(out)]
+    assert run_cli(inner_eval.main, args) == 1
+    assert not out.exists()
+    ctx = registry.ControllerContext(robot=build_arm(InnerLoopConfig()), dialect="two_link")
+    with pytest.raises(ValueError, match=r"controller 'short_tau' \(.*bad\.py\): forward returned tau of shape "
+                                         r"\(2, 1\); expected \(2, 2\)"):
+        registry.check_controller("short_tau", ctx)
+
+
+def test_inner_eval_judges_a_barrier_free_plugin_against_the_configs_bounds(tmp_path):
+    """A law without a barrier of its own (zero torque: the arm falls) must not be reported as holding
+    bounds it left: every controller is judged against the config's −k_a < z1 < k_b."""
+    from torch_hri.experiments.inner_eval import run_scenario
+
+    zero = _write(tmp_path, "zero.py", "@register_controller('zero_tau')\nclass Z(ControlModule):\n"
+                                       "    def __init__(self, robot, options):\n        super().__init__(robot.n_dof)\n"
+                                       "    def forward(self, q, qd, q_r, qd_r, qdd_r, f):\n"
+                                       "        return torch.zeros_like(q), tracking_diag(q - q_r, qd - qd_r, qd_r, qdd_r)\n")
+    cfg = apply_overrides(InnerLoopConfig(), ["controllers=[pd,zero_tau]", "sim.t_final=2.0", f"plugins=[{zero}]"])
+    res = run_scenario(cfg, progress=False)
+    zr = res["zero_tau"]
+    assert float(zr.z1.abs().max()) > 1.2  # it really left the set (k_b = 1.2 rad)
+    assert not bool(zr.bounds_held.all()) and float(zr.min_margin.min()) < 0
+    assert bool(res["pd"].bounds_held.all())

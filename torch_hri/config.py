@@ -270,15 +270,25 @@ def config_from_args(cls: type[T], args: argparse.Namespace) -> T:
 
 
 def with_plugins(cfg: T, args: argparse.Namespace) -> T:
-    """``cfg`` with the ``--plugin`` files of ``args`` appended to its ``plugins`` (as absolute paths, so
-    config.yaml and worker processes find them from any directory), loaded now so that a broken file
-    is a one-line error before anything runs. A no-op for a parser without ``--plugin``."""
+    """``cfg`` with the ``--plugin`` files of ``args`` appended to its ``plugins``, every entry made
+    absolute (relative paths, from ``--plugin`` or the config's ``plugins:``, are read from the working
+    directory) and listed once, so config.yaml, a resumed run and worker processes find the same files
+    from any directory. The ``--plugin`` files are loaded now, so that a broken one is a one-line error
+    before anything runs. A no-op for a config without a ``plugins`` key."""
     files = list(getattr(args, "plugins", None) or [])
-    if not files:
+    if not hasattr(cfg, "plugins"):
+        if files:
+            raise ConfigError(f"--plugin: this command builds no controllers; got {files[0]!r}")
         return cfg
     from .inner.registry import load_plugins
 
-    load_plugins(files)
-    resolved = [str(Path(f).expanduser().resolve()) for f in files]
-    cfg.plugins = list(cfg.plugins) + [f for f in resolved if f not in cfg.plugins]
+    if files:
+        load_plugins(files, key="--plugin")
+    merged: list[str] = []
+    for f in list(cfg.plugins) + files:
+        p = Path(f).expanduser()
+        a = str(p.resolve()) if p.exists() else str(f)
+        if a not in merged:
+            merged.append(a)
+    cfg.plugins = merged
     return cfg

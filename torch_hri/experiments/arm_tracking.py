@@ -31,7 +31,8 @@ from torch_hri.inner.baselines import FRANKA_D, FRANKA_K
 from torch_hri.config import OutputSection, to_dict
 from torch_hri.inner import AsymmetricBarrier
 from torch_hri.inner.builtin_controllers import make_barrier, make_compensator  # noqa: F401 (re-exported)
-from torch_hri.inner.registry import ControllerContext, build_controller, load_plugins, resolve_controllers
+from torch_hri.inner.registry import (ControllerContext, build_controller, check_controller, load_plugins,
+                                      resolve_controllers)
 from torch_hri.runs import prepare_run_dir, provenance
 from torch_hri.io import atomic_write_json, atomic_write_text
 from torch_hri.robots.panda import Panda
@@ -289,11 +290,28 @@ def build_controllers(cfg: PandaTrackingConfig, panda, ref: JointReference, sett
     """
     load_plugins(cfg.plugins)
     names = list(cfg.controllers if names is None else names)
-    options = resolve_controllers(names, "arm", cfg.controller_options)
+    options = resolve_controllers(names, "arm", cfg.controller_options, check_unused=False)
+    ctx = controller_context(cfg, panda, ref, settings, validate)
+    return {name: build_controller(name, ctx, options[name]) for name in names}, ctx.barrier
+
+
+def controller_context(cfg: PandaTrackingConfig, panda, ref: JointReference, settings: LearnedSettings,
+                       validate: bool = True) -> ControllerContext:
+    """The arm dialect's :class:`~torch_hri.inner.registry.ControllerContext`: the robot model, the
+    resolved config and settings block, the task's reference, the barrier of ``settings`` and the
+    reference's sample period."""
     barrier = make_barrier(panda, settings.ablf, ref)
-    ctx = ControllerContext(robot=panda, dialect="arm", config=cfg, settings=settings, reference=ref, barrier=barrier,
-                            dt=float(ref.t[1] - ref.t[0]) if ref.t.shape[0] > 1 else 1e-3, validate=validate)
-    return {name: build_controller(name, ctx, options[name]) for name in names}, barrier
+    return ControllerContext(robot=panda, dialect="arm", config=cfg, settings=settings, reference=ref, barrier=barrier,
+                             dt=float(ref.t[1] - ref.t[0]) if ref.t.shape[0] > 1 else 1e-3, validate=validate)
+
+
+def check_controllers(cfg: PandaTrackingConfig, panda, ref: JointReference, names: Sequence[str]) -> None:
+    """Build each plugin controller of ``names`` and run it for one step (its constructor's checks and
+    the contract, :func:`torch_hri.inner.registry.check_controller`) before a command writes anything."""
+    options = resolve_controllers(list(names), "arm", cfg.controller_options, check_unused=False)
+    ctx = controller_context(cfg, panda, ref, getattr(cfg, cfg.settings))
+    for name, opts in options.items():
+        check_controller(name, ctx, opts)
 
 
 def make_plant(cfg: PandaTrackingConfig, batch: int = 1, seed: int | None = None,
@@ -362,7 +380,8 @@ def run_one(name: str, controller, plant: MujocoPlant, ref: JointReference, barr
         if diag.S is not None:
             writer.add_scalar(f"{tag}/S_norm", float(diag.S.norm(dim=-1).max()), k)
             writer.add_scalar(f"{tag}/nn_out_max", float(diag.nn_out.abs().max()), k)
-            writer.add_scalar(f"{tag}/W_norm", float(comps[0].weight_norm().max()), k)
+            if comps:  # a plugin may report a basis S without an RBFCompensator
+                writer.add_scalar(f"{tag}/W_norm", float(comps[0].weight_norm().max()), k)
 
     sensor, command, limits = command_path(cfg.sensing, plant, ref.q_r.shape[-1])
     log = run_tracking(controller, plant, ref, disturbance_fn(cfg.sim.disturbance_scale),
@@ -474,6 +493,7 @@ def run_experiment(cfg: PandaTrackingConfig, panda, out_arg, overwrite: bool, la
         ref = make_reference(panda, cfg.task, cfg.sim.t_final, plant.dt)
         _check_reference(cfg, panda, ref)
         command_path(cfg.sensing, plant, panda.n_dof)  # the sensing section's per-joint lists, checked now
+        check_controllers(cfg, panda, ref, cfg.controllers)  # a plugin's constructor and one step, before --out
     except (ValueError, RuntimeError):
         plant.close()
         raise

@@ -43,7 +43,8 @@ from torch_hri.inner.baselines import GravityCompensated, PDGravity
 from torch_hri.cli import experiment_parser
 from torch_hri.config import OutputSection, config_from_args, to_dict
 from torch_hri.inner import ABLFController, AsymmetricBarrier
-from torch_hri.inner.registry import ControllerContext, _register_builtin, load_plugins, resolve_controllers
+from torch_hri.inner.registry import (ControllerContext, _register_builtin, check_controller, load_plugins,
+                                      resolve_controllers)
 from torch_hri.inner.registry import build_controller as registry_build
 from torch_hri.runs import prepare_run_dir, provenance
 from torch_hri.io import atomic_torch_save, atomic_write_json, atomic_write_text, safe_torch_load
@@ -140,7 +141,7 @@ def build_controller(name: str, cfg: GeneralizationConfig, panda: Panda, barrier
     """One registered controller by name (:mod:`torch_hri.inner.registry`, dialect "generalization":
     the study's variants of the module docstring, or a plugin's); networks come from ``checkpoint``."""
     load_plugins(cfg.plugins)
-    options = resolve_controllers([name], "generalization", cfg.controller_options)
+    options = resolve_controllers([name], "generalization", cfg.controller_options, check_unused=False)
     ctx = ControllerContext(robot=panda, dialect="generalization", config=cfg, barrier=barrier, checkpoint=checkpoint,
                             validate=False)
     return registry_build(name, ctx, options[name])
@@ -188,6 +189,11 @@ _STUDY = {"pd": "PD + nominal gravity (franka_ros gains)", "nominal_ct": "nomina
           "ablf_nominal_gravity": "ABLF + nominal gravity"}
 for _name in CONTROLLERS:
     _register_builtin(_name, {"generalization": _study_controller(_name)}, _STUDY[_name])
+
+
+def _limits():
+    panda = Panda(build_chain=False)
+    return panda.q_min, panda.q_max
 
 
 def run_one(name: str, controller, plant, ref, barrier, cfg: GeneralizationConfig, writer=None):
@@ -331,6 +337,11 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     missing = [n for n in cfg.controllers if n in NEEDS_CHECKPOINT and args.checkpoint is None]
     if missing:  # before --out is touched
         raise ValueError(f"controller {missing[0]!r} needs --checkpoint")
+    ctx = ControllerContext(robot=Panda(build_chain=False), dialect="generalization", config=cfg, validate=False,
+                            barrier=AsymmetricBarrier.from_joint_limits(*_limits(), cfg.ablf.bound_margin),
+                            checkpoint=args.checkpoint)
+    for name, opts in resolve_controllers(cfg.controllers, "generalization", cfg.controller_options).items():
+        check_controller(name, ctx, opts)  # a plugin's constructor and one step, before --out is touched
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     fit_metrics = None

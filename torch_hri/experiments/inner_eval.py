@@ -28,6 +28,7 @@ import torch
 
 from torch_hri.cli import experiment_parser
 from torch_hri.config import config_from_args, to_dict
+from torch_hri.inner.registry import plugin_digests
 from torch_hri.inner.config import InnerLoopConfig, validate_config, build_arm, build_barrier, build_controller, build_controllers, torch_dtype
 from torch_hri.runs import prepare_run_dir, provenance
 from torch_hri.shards import add_backend_arguments, check_backend_arguments
@@ -72,11 +73,12 @@ def run_scenario(cfg: InnerLoopConfig, names: Optional[Sequence[str]] = None, pr
     # every controller is judged against the same bounds: reject a start outside them before
     # spending time on the controllers that would not notice (PD, adaptive NN)
     q_r0 = ref(0.0)[0]
-    build_barrier(cfg).check_inside(q0 - q_r0, q_r0, what="sim.q0 - q_r(0)")
+    barrier = build_barrier(cfg)
+    barrier.check_inside(q0 - q_r0, q_r0, what="sim.q0 - q_r(0)")
     results = {}
     for name, ctrl in ctrls.items():
         results[name] = rollout(arm, ctrl, ref, force, q0, qd0, cfg.sim.dt, cfg.sim.t_final, progress=progress,
-                                desc=name)
+                                desc=name, barrier=barrier)
     return results
 
 
@@ -129,6 +131,7 @@ def trial_shard(payload: dict, shard) -> dict:
     p = cfg.plant
     arm = build_arm(cfg, m1=p.m1 * s1, m2=p.m2 * s2, I1=p.I1 * s1, I2=p.I2 * s2)
     ref = PaperReference(dt)
+    barrier = build_barrier(cfg)  # every controller judged against the same bounds
     tf = payload["t_final"]
     out = {"seed": seed, "z1_0": z10.tolist(), "mass_scale": torch.stack([s1, s2], -1).tolist(),
            "force_amplitude": amp[:, 0].tolist(),
@@ -137,7 +140,7 @@ def trial_shard(payload: dict, shard) -> dict:
         ctrl = build_controller(name, cfg, arm, oracle_model=arm)
         t0 = time.perf_counter()
         res = rollout(arm, ctrl, ref, PaperForce(amp, dt), q0, qd0, cfg.sim.dt, tf,
-                      record_every=max(1, int(0.1 / cfg.sim.dt)), progress=False)
+                      record_every=max(1, int(0.1 / cfg.sim.dt)), progress=False, barrier=barrier)
         out["controllers"][name] = {
             "held": res.bounds_held.tolist(), "finite": res.finite.tolist(), "min_margin": res.min_margin.tolist(),
             "peak_torque": res.peak_torque.amax(-1).tolist(), "late": summarize(res)["mean_abs_z1_late"].tolist(),
@@ -221,7 +224,9 @@ def randomized_trials(cfg: InnerLoopConfig, n_trials: int, names: Sequence[str],
     tf = cfg.sim.t_final if t_final is None else t_final
     payload = {"config": to_dict(cfg), "names": list(names), "t_final": tf, "seed": cfg.seed if seed is None else seed,
                "frac": frac, "force_max": force_max, "mass_spread": mass_spread, "start": start}
-    store = None if out is None else ShardStore(out, study_key({**payload, "batch": batch}))
+    # the plugins' contents are part of the study: a file edited between two runs never resumes the other's shards
+    key = {**payload, "batch": batch, "plugins_sha256": plugin_digests(cfg.plugins)}
+    store = None if out is None else ShardStore(out, study_key(key))
     t0 = time.perf_counter()
     outcomes, info = run_shards(trial_shard, payload, shards, store, backend, address, workers, resume=resume,
                                 progress=progress, desc=f"2-DOF trials ({backend})")

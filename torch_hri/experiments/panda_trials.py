@@ -32,12 +32,13 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from .arm_tracking import PandaTrackingConfig, build_controllers, make_plant, make_reference, resolve_config
+from .arm_tracking import (PandaTrackingConfig, build_controllers, check_controllers, make_plant, make_reference,
+                           resolve_config)
 from torch_hri.cli import experiment_parser
 from torch_hri.config import config_from_args, from_dict, to_dict
 from torch_hri.runs import prepare_run_dir, provenance
 from torch_hri.io import atomic_write_json
-from torch_hri.inner.registry import resolve_controllers
+from torch_hri.inner.registry import plugin_digests, resolve_controllers
 from torch_hri.robots.panda import Panda
 from torch_hri.shards import Shard, ShardStore, add_backend_arguments, check_backend_arguments, plan_shards, run_shards, study_key
 from torch_hri.sim import MujocoPlant, SimulationDiverged
@@ -263,19 +264,24 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         raise ValueError(f"--force-max: must be a finite number >= 0, got {args.force_max}")
     check_backend_arguments(args)
     cfg = config_from_args(PandaTrackingConfig, args)
+    # the trials run --controller alone: the recorded config says so, and its options are the ones used
+    resolve_controllers([args.controller], "arm", {}, key="--controller")
+    cfg.controllers = [args.controller]
     cfg.validate()
-    resolve_controllers([args.controller], "arm", cfg.controller_options, key="--controller")
     panda = Panda(build_chain=False)
     plant = make_plant(cfg, kinematics=panda)
     try:  # null per-joint values derived from the model, as panda tracking does; the workers get them resolved
         cfg, _ = resolve_config(cfg, panda, plant.dt)
+        check_controllers(cfg, panda, make_reference(panda, cfg.task, cfg.sim.t_final, plant.dt), cfg.controllers)
     finally:
         plant.close()
     out = prepare_run_dir(args.out, args.overwrite, resumable=True,
                           extra_records=("trials.json", "trials_partial.json", "shards"))
     prov = provenance(to_dict(cfg), "panda trials")
+    # the plugins' contents are part of the study: a file edited between two runs never resumes the other's shards
     spec = {"config": to_dict(cfg), "trials": args.trials, "batch": args.batch, "seed": args.seed,
-            "controller": args.controller, "init_fraction": args.init_fraction, "force_max": args.force_max}
+            "controller": args.controller, "init_fraction": args.init_fraction, "force_max": args.force_max,
+            "plugins_sha256": plugin_digests(cfg.plugins)}
     payload = {"config_class": f"{type(cfg).__module__}:{type(cfg).__qualname__}", "config": to_dict(cfg),
                "controller": args.controller, "seed": args.seed, "init_fraction": args.init_fraction,
                "force_max": args.force_max}

@@ -136,9 +136,19 @@ def load_sweep(path: str | Path, overrides: Sequence[str] = ()) -> tuple[SweepCo
         raise ConfigError(f"config key 'figure_metric': {cfg.figure_metric!r} is not one of the metrics "
                           f"({', '.join(cfg.metrics)})")
     points = sweep_points(cfg)
+    swept = points[0]["overrides"].keys() if points else ()
+    if "plugins" in swept:  # plugins register into one process-wide registry: two versions cannot coexist
+        raise ConfigError("config key 'plugins' cannot be swept (a controller name registers once per process); "
+                          "sweep over controller_options.<name>.<key> or controllers instead")
     cls = _config_class(EXPERIMENTS[cfg.experiment][1])
-    for pt in points:  # every point's experiment config must load: one-line error before anything runs
-        load_config(cls, cfg.config, _point_overrides(cfg, pt))
+    for pt in points:  # every point's experiment config must load and validate: one line before anything runs
+        point_cfg = load_config(cls, cfg.config, _point_overrides(cfg, pt))
+        check = getattr(point_cfg, "validate", None)
+        if check is not None:
+            try:
+                check()
+            except ValueError as e:
+                raise ConfigError(f"sweep point {pt}: {e}") from None
     return cfg, points
 
 

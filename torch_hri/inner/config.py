@@ -16,7 +16,7 @@ import torch
 from ..robots.two_link import TABLE_I, TwoLinkArm
 from .barrier import AsymmetricBarrier
 from .controllers import InnerController
-from .registry import ControllerContext, load_plugins, resolve_controllers
+from .registry import ControllerContext, check_controller, load_plugins, resolve_controllers
 from .registry import build_controller as registry_build
 from .rbf import RBFCompensator
 
@@ -129,14 +129,23 @@ class InnerLoopConfig:
     tb_every: int = 10  # TensorBoard scalar every N control steps
     plots: bool = True
 
+    def validate(self) -> None:
+        """:func:`validate_config` (the barrier section, the controllers and their options)."""
+        validate_config(self)
+
 
 def validate_config(cfg: "InnerLoopConfig") -> None:
     """Check what a run reads before it starts: the dtype, the barrier section (no unused bounds) and the
-    controllers with their options (plugins loaded). Raises ValueError naming the key."""
+    controllers with their options (plugins loaded; each plugin controller built and run for one step,
+    :func:`torch_hri.inner.registry.check_controller`). Raises ValueError naming the key or controller."""
     torch_dtype(cfg.dtype)
-    build_barrier(cfg)
+    barrier = build_barrier(cfg)
     load_plugins(cfg.plugins)
-    resolve_controllers(cfg.controllers, "two_link", cfg.controller_options)
+    options = resolve_controllers(cfg.controllers, "two_link", cfg.controller_options)
+    arm = build_arm(cfg)
+    ctx = ControllerContext(robot=arm, dialect="two_link", config=cfg, barrier=barrier, dt=cfg.sim.dt, oracle_model=arm)
+    for name, opts in options.items():  # a plugin's constructor and one step, before --out is touched
+        check_controller(name, ctx, opts)
 
 
 def torch_dtype(name: str) -> torch.dtype:
@@ -204,7 +213,7 @@ def build_controller(name: str, cfg: InnerLoopConfig, robot, oracle_model=None) 
     ``oracle_model`` is the true dynamics for "model_based"; a plugin controller gets
     ``controller_options.<name>``. The config's ``plugins`` are loaded first."""
     load_plugins(cfg.plugins)
-    options = resolve_controllers([name], "two_link", cfg.controller_options)
+    options = resolve_controllers([name], "two_link", cfg.controller_options, check_unused=False)
     ctx = ControllerContext(robot=robot, dialect="two_link", config=cfg, barrier=build_barrier(cfg), dt=cfg.sim.dt,
                             oracle_model=oracle_model)
     return registry_build(name, ctx, options[name])

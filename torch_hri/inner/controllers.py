@@ -179,7 +179,8 @@ class _GainsMixin:
 
 
 # Functional form: the field types stay objects (this module's annotations are strings, which
-# TorchScript cannot always resolve for a NamedTuple used from another module, pytorch#95858).
+# TorchScript cannot always resolve for a NamedTuple used from another module: a known limitation of
+# its forward-reference handling in NamedTuples).
 VirtualControl = NamedTuple("VirtualControl", [
     ("z1", Tensor), ("z2", Tensor), ("alpha", Tensor), ("alpha_dot", Tensor), ("T", Tensor), ("T_dot", Tensor),
     ("c", Tensor), ("s", Tensor), ("den", Tensor), ("kappa_2p", Tensor), ("gap", Tensor),

@@ -78,7 +78,8 @@ ADAPTATIONS = ("standard", "low_frequency")
 
 
 # Functional form: the field types stay objects (this module's annotations are strings, which
-# TorchScript cannot always resolve for a NamedTuple used from another module, pytorch#95858).
+# TorchScript cannot always resolve for a NamedTuple used from another module: a known limitation of
+# its forward-reference handling in NamedTuples).
 WeightRate = NamedTuple("WeightRate", [("W", Tensor), ("W_f", Optional[Tensor])])
 WeightRate.__doc__ = """Time derivative of the network state under the complete adaptive law (module docstring)::
 

@@ -63,6 +63,8 @@ __all__ = [
     "build_controller",
     "load_plugins",
     "loaded_plugins",
+    "plugin_digests",
+    "check_controller",
 ]
 
 #: The config dialects the shipped controllers are built from (see the module docstring).
@@ -160,6 +162,9 @@ def _register(spec: ControllerSpec, replace: bool) -> None:
         raise PluginError(f"register_controller: name {spec.name!r} must be lower-case letters, digits and '_' "
                           f"(it becomes a config key and a result key)")
     old = _REGISTRY.get(spec.name)
+    if old is not None and old.origin == "torch_hri" and spec.origin != "torch_hri":
+        raise PluginError(f"register_controller: {spec.name!r} is a shipped controller and cannot be replaced; "
+                          f"choose another name")
     if old is not None and not replace and old.origin != spec.origin:
         raise PluginError(f"register_controller: {spec.name!r} is already registered by {old.origin}; "
                           f"choose another name")
@@ -248,13 +253,15 @@ def registered_controllers() -> Dict[str, ControllerSpec]:
 
 
 def resolve_controllers(names: Sequence[str], dialect: str, options: Optional[Dict[str, Any]] = None,
-                        key: str = "controllers") -> Dict[str, Any]:
+                        key: str = "controllers", check_unused: bool = True) -> Dict[str, Any]:
     """Check a ``controllers:`` list and its ``controller_options`` against the registry, build nothing.
 
     Returns ``{name: options instance or None}`` in list order. Raises ValueError (one line, naming
     the key) for an empty list, an unknown or twice-listed name, a name this dialect cannot build,
-    ``controller_options`` for an unregistered name or for a controller without options, or an
-    unknown key / bad value inside ``controller_options.<name>``.
+    ``controller_options`` for an unregistered name, for a controller without options or for one
+    that is not listed (its options would be unused), or an unknown key / bad value inside
+    ``controller_options.<name>``. ``check_unused=False``: a builder of a subset of the list (the
+    list itself was checked whole).
     """
     from ..config import from_dict
 
@@ -275,12 +282,19 @@ def resolve_controllers(names: Sequence[str], dialect: str, options: Optional[Di
     for n in names:
         if n in out:
             raise ValueError(f"{key}: {n!r} listed twice")
-        if n not in _REGISTRY or not _REGISTRY[n].supports(dialect):
-            valid = controller_names(dialect)
-            raise ValueError(f"{key}: unknown controller {n!r}; valid: {', '.join(valid)} "
+        if n not in _REGISTRY:
+            raise ValueError(f"{key}: unknown controller {n!r}; valid: {', '.join(controller_names(dialect))} "
                              f"(a plugin's controllers need --plugin FILE.py)")
+        if not _REGISTRY[n].supports(dialect):
+            where = ", ".join(sorted(_REGISTRY[n].builders))
+            raise ValueError(f"{key}: controller {n!r} is not built by this command (it is built by the {where} "
+                             f"commands); valid here: {', '.join(controller_names(dialect))}")
         spec = _REGISTRY[n]
         out[n] = None if spec.options is None else from_dict(spec.options, options.get(n), f"controller_options.{n}.")
+    unused = [n for n in options if n not in out]
+    if unused and check_unused:  # a value that never arrives is an error, as everywhere in the configs
+        raise ValueError(f"controller_options.{unused[0]}: {unused[0]!r} is not in {key} ({', '.join(out)}), so "
+                         f"these options would be unused; list it or remove them")
     return out
 
 
@@ -299,49 +313,71 @@ def build_controller(name: str, ctx: ControllerContext, options: Any = None):
         raise ValueError(f"controller {name!r} ({spec.origin}): {type(e).__name__}: {msg}") from e
 
 
-def load_plugins(paths: Iterable[str]) -> List[str]:
+def _restore(snapshot: Dict[str, ControllerSpec], mod_name: str) -> None:
+    """Undo a failed plugin import: the registry as it was and no half-imported module."""
+    _REGISTRY.clear()
+    _REGISTRY.update(snapshot)
+    sys.modules.pop(mod_name, None)
+
+
+def plugin_digests(paths: Iterable[str]) -> Dict[str, str]:
+    """``{resolved path: sha256 of its bytes}``: what a run records, and what its resume key checks, so
+    a plugin edited between two runs is a different study, not a stale one."""
+    out = {}
+    for p in paths:
+        path = Path(p).expanduser().resolve()
+        out[str(path)] = hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else "missing"
+    return out
+
+
+def load_plugins(paths: Iterable[str], key: str = "plugins") -> List[str]:
     """Import each plugin file once (a second load of the same file is a no-op) and return the names
     the files registered.
 
+    ``key`` names where the paths came from in the messages (``--plugin`` or the config key ``plugins``).
+
     Raises:
         PluginError: one line naming the file when it does not exist, is not a ``.py`` file, fails
-            to import (the exception's type and message), or registers no controller.
+            to import (the exception's type and message, ``SystemExit`` included; the registry is left
+            as it was), or registers no controller.
     """
     names: List[str] = []
     for p in paths:
         path = Path(p).expanduser()
         if not path.is_file():
-            raise PluginError(f"--plugin: '{p}' does not exist or is not a file")
+            raise PluginError(f"{key}: '{p}' does not exist or is not a file")
         if path.suffix != ".py":
-            raise PluginError(f"--plugin: '{p}' is not a Python file (.py)")
-        key = str(path.resolve())
-        if key in _PLUGINS:
-            names += _PLUGINS[key]
+            raise PluginError(f"{key}: '{p}' is not a Python file (.py)")
+        resolved = str(path.resolve())
+        if resolved in _PLUGINS:
+            names += _PLUGINS[resolved]
             continue
         _ensure_builtins()
         before = set(_REGISTRY)
-        mod_name = "torch_hri_plugin_" + re.sub(r"\W", "_", path.stem) + "_" + hashlib.sha1(key.encode()).hexdigest()[:8]
-        spec = importlib.util.spec_from_file_location(mod_name, key)
+        snapshot = dict(_REGISTRY)
+        mod_name = "torch_hri_plugin_" + re.sub(r"\W", "_", path.stem) + "_" + hashlib.sha1(resolved.encode()).hexdigest()[:8]
+        spec = importlib.util.spec_from_file_location(mod_name, resolved)
         if spec is None or spec.loader is None:
-            raise PluginError(f"--plugin: '{p}' cannot be imported as a Python module")
+            raise PluginError(f"{key}: '{p}' cannot be imported as a Python module")
         module = importlib.util.module_from_spec(spec)
         sys.modules[mod_name] = module
-        _LOADING.append(key)
+        _LOADING.append(resolved)
         try:
             spec.loader.exec_module(module)
-        except Exception as e:  # noqa: BLE001 - any failure of a user's file is one line naming it
-            sys.modules.pop(mod_name, None)
-            for n in set(_REGISTRY) - before:
-                del _REGISTRY[n]
+        except KeyboardInterrupt:
+            _restore(snapshot, mod_name)
+            raise
+        except BaseException as e:  # noqa: BLE001 - any failure of a user's file (SystemExit too) is one line
+            _restore(snapshot, mod_name)
             msg = " ".join(str(e).split()) or type(e).__name__
-            raise PluginError(f"--plugin: '{p}' failed to import: {type(e).__name__}: {msg}") from None
+            raise PluginError(f"{key}: '{p}' failed to import: {type(e).__name__}: {msg}") from None
         finally:
             _LOADING.pop()
-        added = sorted(set(_REGISTRY) - before) or sorted(n for n, s in _REGISTRY.items() if s.origin == key)
+        added = sorted(set(_REGISTRY) - before) or sorted(n for n, s in _REGISTRY.items() if s.origin == resolved)
         if not added:
-            raise PluginError(f"--plugin: '{p}' registered no controller (decorate a ControlModule subclass "
+            raise PluginError(f"{key}: '{p}' registered no controller (decorate a ControlModule subclass "
                               f"with @register_controller(name, options=...))")
-        _PLUGINS[key] = added
+        _PLUGINS[resolved] = added
         names += added
     return names
 
@@ -349,3 +385,53 @@ def load_plugins(paths: Iterable[str]) -> List[str]:
 def loaded_plugins() -> Dict[str, List[str]]:
     """``{resolved plugin path: [names it registered]}`` of the plugins loaded in this process."""
     return {k: list(v) for k, v in _PLUGINS.items()}
+
+
+def check_controller(name: str, ctx: ControllerContext, options: Any = None, batch: int = 2) -> None:
+    """Build a throwaway instance of a plugin controller and run one step on a batch of ``batch`` robots
+    sitting on the reference (z1 = 0; the task's first sample when ``ctx.reference`` has one, else the
+    robot's home or zeros), so a constructor that rejects its options or a ``forward`` that breaks the
+    contract (τ not (B, n) and finite, diag not a ``ControlDiag`` with z1 = q − q_r) is a one-line
+    error naming the controller before a command writes anything. Shipped controllers are skipped
+    (the contract test holds them)."""
+    import torch
+
+    from .contract import ControlDiag
+
+    spec = controller_spec(name)
+    if spec.origin == "torch_hri":
+        return
+    ctrl = build_controller(name, ctx, options)
+    robot = ctx.robot
+    n, m = int(robot.n_dof), int(getattr(robot, "force_dim", 3))
+    dtype = torch.float64
+    ref = ctx.reference
+    if ref is not None and hasattr(ref, "q_r"):
+        q_r, qd_r, qdd_r = (getattr(ref, k)[0].to(dtype) for k in ("q_r", "qd_r", "qdd_r"))
+    else:
+        home = getattr(robot, "q_home", None)
+        q_r = torch.zeros(n, dtype=dtype) if home is None else torch.as_tensor(home, dtype=dtype)
+        qd_r, qdd_r = torch.zeros(n, dtype=dtype), torch.zeros(n, dtype=dtype)
+    q_r, qd_r, qdd_r = (x.expand(batch, n).clone() for x in (q_r, qd_r, qdd_r))
+    f = torch.zeros(batch, m, dtype=dtype)
+    where = f"controller {name!r} ({spec.origin})"
+    try:
+        ctrl.reset([batch])
+        out = ctrl(q_r.clone(), qd_r.clone(), q_r, qd_r, qdd_r, f)
+    except Exception as e:  # noqa: BLE001 - a user's forward: say whose it is, keep one line
+        msg = " ".join(str(e).split()) or type(e).__name__
+        raise ValueError(f"{where}: forward failed on a batch of {batch} robots on the reference: "
+                         f"{type(e).__name__}: {msg}") from e
+    if not (isinstance(out, tuple) and len(out) == 2):
+        raise ValueError(f"{where}: forward must return (tau, diag), got {type(out).__name__}")
+    tau, diag = out
+    if not isinstance(tau, torch.Tensor) or tuple(tau.shape) != (batch, n):
+        shape = tuple(tau.shape) if isinstance(tau, torch.Tensor) else type(tau).__name__
+        raise ValueError(f"{where}: forward returned tau of shape {shape}; expected ({batch}, {n}) (batch, joints)")
+    if not bool(torch.isfinite(tau).all()):
+        raise ValueError(f"{where}: forward returned a non-finite tau on the reference (z1 = 0)")
+    if not isinstance(diag, ControlDiag):
+        raise ValueError(f"{where}: forward must return a ControlDiag as diag (torch_hri.inner.tracking_diag "
+                         f"builds one), got {type(diag).__name__}")
+    if tuple(diag.z1.shape) != (batch, n):
+        raise ValueError(f"{where}: diag.z1 has shape {tuple(diag.z1.shape)}; expected ({batch}, {n})")

@@ -177,12 +177,14 @@ def _adaptive_law(controller, comp):
 
 def rollout(plant: Plant, controller, reference: Callable, force: Callable, q0: torch.Tensor, qd0: torch.Tensor,
             dt: float = 1e-3, t_final: float = 20.0, record_every: int = 1, reset: bool = True,
-            progress: bool = False, desc: str = "rollout") -> RolloutResult:
+            progress: bool = False, desc: str = "rollout", barrier=None) -> RolloutResult:
     """Sampled-data closed loop (zero-order-held τ, RK4 plant, Euler Ŵ) from (q0, qd0).
 
     Raises ValueError before anything changes if the initial state is outside the barrier or
     inputs are malformed. Samples where the state has left the barrier are flagged in
-    ``bounds_held``, never clipped.
+    ``bounds_held``, never clipped. ``barrier``: the constraint set to judge a controller by when it
+    reports no margin of its own (a law without a barrier, e.g. a plugin's), so that every controller
+    of a comparison is held to the same bounds; a controller's own margin is used when it has one.
     """
     n_steps = _num_steps(dt, t_final)
     if record_every < 1:
@@ -217,6 +219,8 @@ def rollout(plant: Plant, controller, reference: Callable, force: Callable, q0: 
             q_r, qd_r, qdd_r, f = R_q[k], R_qd[k], R_qdd[k], F_k[k]
             tau, diag = controller(q, qd, q_r, qd_r, qdd_r, f)
             margin, inside = diag.margin, diag.inside
+            if (margin is None or inside is None) and barrier is not None:
+                margin, inside = barrier.margin(q - q_r, q_r), barrier.inside(q - q_r, q_r)
             if margin is not None and inside is not None:
                 margin = margin.expand(batch)
                 # torch.minimum propagates NaN, so a diverged robot ends with NaN margin: flagged below.
@@ -244,10 +248,11 @@ def rollout(plant: Plant, controller, reference: Callable, force: Callable, q0: 
     finally:
         controller.validate = validate
     # the final state must be inside too (a violation in the last step would otherwise be missed)
-    if getattr(controller, "barrier", None) is not None:
+    judge = getattr(controller, "barrier", None) or barrier
+    if judge is not None:
         q_r = R_q[n_steps]
-        held = held & controller.barrier.inside(q - q_r, q_r).expand(batch)
-        min_margin = torch.minimum(min_margin, controller.barrier.margin(q - q_r, q_r).detach().expand(batch))
+        held = held & judge.inside(q - q_r, q_r).expand(batch)
+        min_margin = torch.minimum(min_margin, judge.margin(q - q_r, q_r).detach().expand(batch))
     finite = finite & torch.isfinite(q).all(-1) & torch.isfinite(qd).all(-1)
     held = held & finite & ~torch.isnan(min_margin)
     out = {k: (torch.tensor(v, dtype=q.dtype) if k == "t" else torch.stack(v)) for k, v in rec.items()}
