@@ -248,7 +248,8 @@ def rollout(plant: Plant, controller, reference: Callable, force: Callable, q0: 
     finally:
         controller.validate = validate
     # the final state must be inside too (a violation in the last step would otherwise be missed)
-    judge = getattr(controller, "barrier", None) or barrier
+    judge = getattr(controller, "barrier", None)
+    judge = barrier if judge is None else judge
     if judge is not None:
         q_r = R_q[n_steps]
         held = held & judge.inside(q - q_r, q_r).expand(batch)
