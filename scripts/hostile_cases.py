@@ -37,7 +37,7 @@ def cli(args: list[str], cwd: Path) -> tuple[int, str]:
     r = subprocess.run([sys.executable, "-m", "torch_hri.experiments.cli", *args], cwd=cwd, capture_output=True,
                        text=True, timeout=600, env={**os.environ, "PYTHONPATH": str(ROOT)})
     lines = [l for l in r.stderr.splitlines() if l.strip() and not l.startswith("warning:")]
-    first = lines[-1] if lines else ""
+    first = (lines[-1] if lines else "").replace(str(cwd.resolve()) + "/", "").replace(str(cwd) + "/", "")
     return r.returncode, first + ("" if "Traceback" not in r.stderr else " [TRACEBACK]")
 
 
@@ -186,6 +186,43 @@ def cases(tmp: Path):
     rc, err = cli(["tracking", "--robot", str(ROOT / "assets" / "ur5e.xml"), "--out", "arm_run", "--set", "pd.K=[1,2]"], tmp)
     yield "per-joint list of the wrong length for the arm", "one-line error naming the key", err, \
         rc == 1 and "pd.K: expected 6 values" in err and not (tmp / "arm_run").exists()
+
+    # --- plugins (your own controller) ------------------------------------------------------
+    head = ("import torch\nfrom dataclasses import dataclass\n"
+            "from torch_hri.inner import ControlModule, register_controller, tracking_diag\n")
+    (tmp / "boom.py").write_text("raise ImportError('no such robot')\n")
+    rc, err = cli(["panda", "tracking", "--plugin", "boom.py", "--out", "pl1"], tmp)
+    yield "`--plugin` file that fails to import", "one-line error naming the file, nothing written", err, \
+        rc == 1 and "boom.py" in err and "failed to import" in err and not (tmp / "pl1").exists()
+    (tmp / "quits.py").write_text("raise SystemExit(0)\n")
+    rc, err = cli(["inner", "eval", "--plugin", "quits.py", "--out", "pl2"], tmp)
+    yield "`--plugin` file that calls `sys.exit(0)` on import", "one-line error, exit 1 (not a silent exit 0)", err, \
+        rc == 1 and "SystemExit" in err and not (tmp / "pl2").exists()
+    (tmp / "shape.py").write_text(head + "@register_controller('short_tau')\nclass S(ControlModule):\n"
+                                  "    def __init__(self, robot, options):\n        super().__init__(robot.n_dof)\n"
+                                  "    def forward(self, q, qd, q_r, qd_r, qdd_r, f):\n"
+                                  "        return q[..., :-1], tracking_diag(q - q_r, qd - qd_r, qd_r, qdd_r)\n")
+    rc, err = cli(["panda", "tracking", "--config", "configs/panda_tracking.yaml", "--plugin", "shape.py",
+                   "--set", "controllers=[pd,short_tau]", "--out", "pl3"], tmp)
+    yield "plugin controller whose τ has the wrong shape", "one-line error naming the controller, nothing written", \
+        err[:150], rc == 1 and "short_tau" in err and "shape" in err and not (tmp / "pl3").exists()
+    (tmp / "opts.py").write_text(head + "@dataclass\nclass O:\n    kp: float = 1.0\n"
+                                 "@register_controller('opt_law', options=O)\nclass L(ControlModule):\n"
+                                 "    def __init__(self, robot, options):\n        super().__init__(robot.n_dof)\n"
+                                 "    def forward(self, q, qd, q_r, qd_r, qdd_r, f):\n"
+                                 "        return -q + q_r, tracking_diag(q - q_r, qd - qd_r, qd_r, qdd_r)\n")
+    rc, err = cli(["inner", "eval", "--plugin", "opts.py", "--set", "controllers=[pd,opt_law]",
+                   "--set", "controller_options.opt_law.kpp=2", "--out", "pl4"], tmp)
+    yield "misspelt plugin option (`controller_options.opt_law.kpp`)", "error listing the valid keys, nothing written", \
+        err, rc == 1 and "controller_options.opt_law.kpp" in err and not (tmp / "pl4").exists()
+    rc, err = cli(["inner", "eval", "--plugin", "opts.py", "--set", "controllers=[pd]",
+                   "--set", "controller_options.opt_law.kp=2", "--out", "pl5"], tmp)
+    yield "options for a controller that is not in `controllers`", "error: they would be unused", err[:150], \
+        rc == 1 and "unused" in err and not (tmp / "pl5").exists()
+    rc, err = cli(["panda", "tracking", "--config", "configs/panda_tracking.yaml", "--set", "tuned.ablf.k_a=[1,1,1,1,1,1,1]",
+                   "--out", "pl6"], tmp)
+    yield "`tuned.ablf.k_a` with `tuned.ablf.bounds: joint_limits` (a value the mode ignores)", \
+        "error naming both keys", err[:150], rc == 1 and "tuned.ablf.k_a" in err and "tuned.ablf.bounds" in err
 
 
 def main() -> int:
