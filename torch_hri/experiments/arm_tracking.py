@@ -172,6 +172,9 @@ class PandaTrackingConfig:
                 raise ValueError(f"{name}.ablf.bounds: expected 'joint_limits' or 'constant', got {s.ablf.bounds!r}")
             if not s.ablf.bound_margin >= 0:
                 raise ValueError(f"{name}.ablf.bound_margin: must be >= 0, got {s.ablf.bound_margin}")
+            if s.ablf.freeze_above is not None and s.ablf.t_max is None:
+                raise ValueError(f"{name}.ablf.freeze_above: unused without {name}.ablf.t_max (the adaptation gate "
+                                 f"belongs to the bounded virtual control); set {name}.ablf.t_max or remove it")
             if s.ablf.bounds == "joint_limits" and (s.ablf.k_a is not None or s.ablf.k_b is not None):
                 raise ValueError(f"{name}.ablf.k_a, {name}.ablf.k_b: unused with {name}.ablf.bounds = joint_limits "
                                  f"(the bounds of eq. 39 come from the joint limits); remove them (null) or set "
