@@ -32,7 +32,7 @@ from torch_hri.config import OutputSection, to_dict
 from torch_hri.inner import AsymmetricBarrier
 from torch_hri.inner.builtin_controllers import make_barrier, make_compensator  # noqa: F401 (re-exported)
 from torch_hri.inner.registry import (ControllerContext, build_controller, check_controller, load_plugins,
-                                      resolve_controllers)
+                                      options_field, plugins_field, resolve_controllers)
 from torch_hri.runs import prepare_run_dir, provenance
 from torch_hri.io import atomic_write_json, atomic_write_text
 from torch_hri.robots.panda import Panda
@@ -143,9 +143,8 @@ class PandaTrackingConfig:
     also_run_other_settings: bool = True  # report the other settings under "other_settings"
     ablations: bool = True  # also run ablf_nn without its network ("ablf_no_nn"), reported under "ablations"
     controllers: list[str] = dataclasses.field(default_factory=lambda: list(CONTROLLERS))
-    # options of registered controllers that take them, {name: {key: value}} (torch_hri.inner.registry)
-    controller_options: dict = dataclasses.field(default_factory=dict)
-    plugins: list[str] = dataclasses.field(default_factory=list)  # plugin files (--plugin FILE.py) defining controllers
+    controller_options: dict = options_field()  # {name: {key: value}} (torch_hri.inner.registry)
+    plugins: list[str] = plugins_field()  # plugin files defining controllers (--plugin FILE.py)
     sim: SimConfig = dataclasses.field(default_factory=SimConfig)
     task: CircleTaskConfig = dataclasses.field(default_factory=CircleTaskConfig)
     pd: PDConfig = dataclasses.field(default_factory=PDConfig)

@@ -44,7 +44,7 @@ from torch_hri.cli import experiment_parser
 from torch_hri.config import OutputSection, config_from_args, to_dict
 from torch_hri.inner import ABLFController, AsymmetricBarrier
 from torch_hri.inner.registry import (ControllerContext, _register_builtin, check_controller, load_plugins,
-                                      resolve_controllers)
+                                      options_field, plugins_field, resolve_controllers)
 from torch_hri.inner.registry import build_controller as registry_build
 from torch_hri.runs import prepare_run_dir, provenance
 from torch_hri.io import atomic_torch_save, atomic_write_json, atomic_write_text, safe_torch_load
@@ -104,9 +104,8 @@ class OutputConfig(OutputSection):
 @dataclasses.dataclass
 class GeneralizationConfig:
     controllers: list[str] = dataclasses.field(default_factory=lambda: list(CONTROLLERS))
-    # options of registered controllers that take them, {name: {key: value}} (torch_hri.inner.registry)
-    controller_options: dict = dataclasses.field(default_factory=dict)
-    plugins: list[str] = dataclasses.field(default_factory=list)  # plugin files (--plugin FILE.py) defining controllers
+    controller_options: dict = options_field()  # {name: {key: value}} (torch_hri.inner.registry)
+    plugins: list[str] = plugins_field()  # plugin files defining controllers (--plugin FILE.py)
     plant: PlantConfig = dataclasses.field(default_factory=PlantConfig)
     task: TaskConfig = dataclasses.field(default_factory=TaskConfig)
     pd: PDConfig = dataclasses.field(default_factory=PDConfig)

@@ -16,7 +16,7 @@ import torch
 from ..robots.two_link import TABLE_I, TwoLinkArm
 from .barrier import AsymmetricBarrier
 from .controllers import InnerController
-from .registry import ControllerContext, check_controller, load_plugins, resolve_controllers
+from .registry import ControllerContext, check_controller, load_plugins, options_field, plugins_field, resolve_controllers
 from .registry import build_controller as registry_build
 from .rbf import RBFCompensator
 
@@ -121,9 +121,8 @@ class InnerLoopConfig:
     pd: PDConfig = field(default_factory=PDConfig)
     adaptive_nn: AdaptiveNNConfig = field(default_factory=AdaptiveNNConfig)
     controllers: list[str] = field(default_factory=lambda: ["pd", "adaptive_nn", "ablf_nn", "ablf_no_nn", "model_based"])
-    # options of registered controllers that take them, {name: {key: value}} (torch_hri.inner.registry)
-    controller_options: dict = field(default_factory=dict)
-    plugins: list[str] = field(default_factory=list)  # plugin files (--plugin FILE.py) defining controllers
+    controller_options: dict = options_field()  # {name: {key: value}} (torch_hri.inner.registry)
+    plugins: list[str] = plugins_field()  # plugin files defining controllers (--plugin FILE.py)
     seed: int = 0
     dtype: str = "float64"
     tb_every: int = 10  # TensorBoard scalar every N control steps

@@ -65,12 +65,26 @@ __all__ = [
     "loaded_plugins",
     "plugin_digests",
     "check_controller",
+    "options_field",
+    "plugins_field",
 ]
 
 #: The config dialects the shipped controllers are built from (see the module docstring).
 DIALECTS = ("arm", "two_link")
 
 _NAME = re.compile(r"^[a-z_][a-z0-9_]*$")
+
+
+def options_field():
+    """The ``controller_options`` field of an experiment config: ``{name: {key: value}}``, the options of
+    registered controllers that take them (checked by :func:`resolve_controllers`)."""
+    return dataclasses.field(default_factory=dict)
+
+
+def plugins_field():
+    """The ``plugins`` field of an experiment config: plugin files (``--plugin FILE.py``) defining
+    controllers, stored absolute (:func:`torch_hri.config.with_plugins`)."""
+    return dataclasses.field(default_factory=list)
 
 
 class PluginError(ValueError):
