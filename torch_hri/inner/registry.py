@@ -194,9 +194,9 @@ def register_controller(name: str, options: Optional[type] = None, *, descriptio
     ``controller_options.<name>``. Returns the class unchanged.
 
     Raises:
-        PluginError: a name that is not ``[a-z_][a-z0-9_]*``, a name registered elsewhere (unless
-            ``replace``), options that are not a dataclass with defaults, or a class that is not a
-            ControlModule subclass.
+        PluginError: a name that is not ``[a-z_][a-z0-9_]*``, a shipped controller's name, a name
+            registered from another file (unless ``replace``), options that are not a dataclass with
+            defaults, or a class that is not a ControlModule subclass.
     """
     _check_options(name, options)
 
@@ -210,12 +210,23 @@ def register_controller(name: str, options: Optional[type] = None, *, descriptio
         def build(ctx: ControllerContext, opts):
             return make(ctx, opts) if make is not None else cls(ctx.robot, opts)
 
-        origin = _LOADING[-1] if _LOADING else f"{cls.__module__}.{cls.__qualname__}"
+        origin = _LOADING[-1] if _LOADING else _source_of(cls)
         doc = description or ((cls.__doc__ or "").strip().splitlines() or [""])[0]
         _register(ControllerSpec(name, options, {"*": build}, origin, doc), replace)
         return cls
 
     return deco
+
+
+def _source_of(cls) -> str:
+    """The resolved file a class was defined in (so importing a plugin file as a module and loading it
+    with ``--plugin`` is one origin, not a clash), else its qualified name."""
+    import inspect
+
+    try:
+        return str(Path(inspect.getfile(cls)).resolve())
+    except (TypeError, OSError):
+        return f"{cls.__module__}.{cls.__qualname__}"
 
 
 def _register_builtin(name: str, builders: Dict[str, Callable], description: str,
