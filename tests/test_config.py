@@ -55,3 +55,43 @@ def test_exponent_without_dot_is_a_float():
     assert apply_overrides(Cfg(), ["gamma=1e-3"]).gamma == pytest.approx(1e-3)
     with pytest.raises(ConfigError, match="'gamma': expected a number"):
         apply_overrides(Cfg(), ["gamma=fast"])
+
+
+def test_yaml_alias_bomb_is_refused_fast_and_small(tmp_path):
+    """A "billion laughs" config (nine levels of nine-fold aliases: 9⁹ strings once expanded) is refused
+    at the first alias, in well under a second and 100 MB, in a file and in --set."""
+    import time
+    import tracemalloc
+
+    from torch_hri.config import ConfigError, apply_overrides, load_config
+    from torch_hri.outer.config import OPFBConfig
+
+    levels = ["a: &a [x, x, x, x, x, x, x, x, x]"]
+    for i, name in enumerate("bcdefghi"):
+        prev = "abcdefghi"[i]
+        levels.append(f"{name}: &{name} [" + ", ".join([f"*{prev}"] * 9) + "]")
+    (tmp_path / "bomb.yaml").write_text("\n".join(levels) + "\n")
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    with pytest.raises(ConfigError, match=r"bomb\.yaml.*alias '\*a' at line 2: aliases are not allowed"):
+        load_config(OPFBConfig, tmp_path / "bomb.yaml")
+    with pytest.raises(ConfigError, match=r"config key 'gamma': YAML alias"):
+        apply_overrides(OPFBConfig(), ["gamma=" + "; ".join(levels).replace("; ", "\n")])
+    elapsed, peak = time.perf_counter() - t0, tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert elapsed < 1.0 and peak < 100e6
+
+
+def test_duplicate_yaml_keys_and_huge_inputs_are_errors(tmp_path):
+    from torch_hri.config import MAX_CONFIG_BYTES, ConfigError, apply_overrides, load_config
+    from torch_hri.outer.config import OPFBConfig
+
+    (tmp_path / "dup.yaml").write_text("gamma: 0.3\ncost:\n  R: 1.0\n  R: 2.0\n")
+    with pytest.raises(ConfigError, match=r"dup\.yaml': key 'R' appears twice in one mapping \(line 4\)"):
+        load_config(OPFBConfig, tmp_path / "dup.yaml")
+    (tmp_path / "big.yaml").write_text("# " + "x" * MAX_CONFIG_BYTES + "\n")
+    with pytest.raises(ConfigError, match=r"big\.yaml' is \d+ bytes; a config is at most"):
+        load_config(OPFBConfig, tmp_path / "big.yaml")
+    with pytest.raises(ConfigError) as e:  # the echoed value is cut: the error stays one short line
+        apply_overrides(OPFBConfig(), ["gamma=[" + "1, " * 100000 + "1]"])
+    assert len(str(e.value)) < 300

@@ -40,6 +40,44 @@ class ConfigError(ValueError):
     """Raised for unknown keys, bad values or unreadable config files."""
 
 
+#: The largest config file (and ``--set`` value) read, in bytes: a config is a page of settings, and a
+#: larger file is refused before it is parsed.
+MAX_CONFIG_BYTES = 1 << 20
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """PyYAML's safe loader without the two things a config never needs and an attacker can use:
+    aliases (``&a`` / ``*a``: a few lines of them expand to gigabytes, the "billion laughs") are
+    refused, and a key given twice in one mapping is an error instead of the last one winning."""
+
+    def compose_node(self, parent, index):  # noqa: D401 - PyYAML's hook
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise ConfigError(f"YAML alias '*{event.anchor}' at line {event.start_mark.line + 1}: aliases are not "
+                              f"allowed in configs; write the value out")
+        return super().compose_node(parent, index)
+
+    def construct_mapping(self, node, deep=False):  # noqa: D401 - PyYAML's hook
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise ConfigError(f"key '{key}' appears twice in one mapping (line {key_node.start_mark.line + 1}); "
+                                  f"give it once")
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+def _yaml_load(text: str):
+    return yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - a SafeLoader subclass
+
+
+def _short(value: Any, limit: int = 120) -> str:
+    """``repr(value)`` cut to ``limit`` characters: an error line must stay one short line."""
+    r = repr(value)
+    return r if len(r) <= limit else r[: limit - 1] + "…"
+
+
 @dataclasses.dataclass
 class OutputSection:
     """The ``output:`` keys every experiment shares; experiments subclass it to add their own
@@ -108,18 +146,18 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
                 return _coerce(value, a, key)
             except ConfigError as e:  # try the next alternative
                 errors.append(str(e))
-        raise ConfigError(f"config key '{key}': value {value!r} matches none of {tp}")
+        raise ConfigError(f"config key '{key}': value {_short(value)} matches none of {tp}")
     if _is_mapping_type(tp):
         if not isinstance(value, dict) or not all(isinstance(k, str) for k in value):
-            raise ConfigError(f"config key '{key}': expected a mapping like {{name: {{key: value}}}}, got {value!r}")
+            raise ConfigError(f"config key '{key}': expected a mapping like {{name: {{key: value}}}}, got {_short(value)}")
         return copy.deepcopy(value)
     if origin is typing.Literal:
         if value not in args:
-            raise ConfigError(f"config key '{key}': {value!r} is not one of {list(args)}")
+            raise ConfigError(f"config key '{key}': {_short(value)} is not one of {list(args)}")
         return value
     if origin in (list, tuple, Sequence) or tp in (list, tuple):
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"config key '{key}': expected a list like [a,b], got {value!r}")
+            raise ConfigError(f"config key '{key}': expected a list like [a,b], got {_short(value)}")
         inner = args[0] if args else Any
         if origin is tuple and len(args) > 1 and args[1] is not Ellipsis:
             if len(value) != len(args):
@@ -130,12 +168,12 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
     if tp is bool:
         if isinstance(value, bool):
             return value
-        raise ConfigError(f"config key '{key}': expected true/false, got {value!r}")
+        raise ConfigError(f"config key '{key}': expected true/false, got {_short(value)}")
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
             if isinstance(value, float) and value.is_integer():
                 return int(value)
-            raise ConfigError(f"config key '{key}': expected an integer, got {value!r}")
+            raise ConfigError(f"config key '{key}': expected an integer, got {_short(value)}")
         return value
     if tp is float:
         if isinstance(value, str):
@@ -145,11 +183,11 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
             except ValueError:
                 pass
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"config key '{key}': expected a number, got {value!r}")
+            raise ConfigError(f"config key '{key}': expected a number, got {_short(value)}")
         return float(value)
     if tp is str:
         if not isinstance(value, str):
-            raise ConfigError(f"config key '{key}': expected a string, got {value!r}")
+            raise ConfigError(f"config key '{key}': expected a string, got {_short(value)}")
         return value
     return value
 
@@ -170,7 +208,7 @@ def from_dict(cls: type[T], data: dict[str, Any] | None, prefix: str = "") -> T:
         key = prefix + name
         if _is_dataclass_type(tp):
             if not isinstance(data[name], dict):
-                raise ConfigError(f"config key '{key}' is a section; expected a mapping, got {data[name]!r}")
+                raise ConfigError(f"config key '{key}' is a section; expected a mapping, got {_short(data[name])}")
             kwargs[name] = from_dict(tp, data[name], key + ".")
         else:
             kwargs[name] = _coerce(data[name], tp, key)
@@ -179,11 +217,16 @@ def from_dict(cls: type[T], data: dict[str, Any] | None, prefix: str = "") -> T:
 
 
 def _parse_value(text: str, key: str = "") -> Any:
+    if len(text.encode()) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"config key '{key}': override value of {len(text.encode())} bytes; at most "
+                          f"{MAX_CONFIG_BYTES} are read")
     try:
-        return yaml.safe_load(text)
+        return _yaml_load(text)
+    except ConfigError as e:
+        raise ConfigError(f"config key '{key}': {e}") from None
     except yaml.YAMLError as e:
         first = " ".join(str(e).split())[:120]  # YAML's message spans lines; the CLI prints one
-        raise ConfigError(f"config key '{key}': cannot parse override value {text!r} ({first})") from None
+        raise ConfigError(f"config key '{key}': cannot parse override value {_short(text)} ({first})") from None
 
 
 def apply_overrides(cfg: T, overrides: Sequence[str]) -> T:
@@ -194,7 +237,7 @@ def apply_overrides(cfg: T, overrides: Sequence[str]) -> T:
     maps = mapping_keys(cls)
     for item in overrides:
         if "=" not in item:
-            raise ConfigError(f"override {item!r} must look like section.key=value")
+            raise ConfigError(f"override {_short(item)} must look like section.key=value")
         key, text = item.split("=", 1)
         key = key.strip()
         inside = next((m for m in maps if key.startswith(m + ".") and key != m + "."), None)
@@ -208,7 +251,7 @@ def apply_overrides(cfg: T, overrides: Sequence[str]) -> T:
                 if nxt is None:
                     nxt = node[p] = {}
                 elif not isinstance(nxt, dict):
-                    raise ConfigError(f"config key '{key}': '{'.'.join(parts[:i + 1])}' holds {nxt!r}, not a mapping")
+                    raise ConfigError(f"config key '{key}': '{'.'.join(parts[:i + 1])}' holds {_short(nxt)}, not a mapping")
             node = node[p]
         node[parts[-1]] = _parse_value(text, key)
     return from_dict(cls, data)
@@ -227,8 +270,13 @@ def load_config(cls: type[T], path: str | Path | None = None, overrides: Sequenc
             raise ConfigError(f"config file '{p}' is a directory; expected a YAML file")
         if not p.is_file():
             raise ConfigError(f"config file '{p}' does not exist")
+        size = p.stat().st_size
+        if size > MAX_CONFIG_BYTES:
+            raise ConfigError(f"config file '{p}' is {size} bytes; a config is at most {MAX_CONFIG_BYTES} bytes")
         try:
-            data = yaml.safe_load(p.read_text()) or {}
+            data = _yaml_load(p.read_text()) or {}
+        except ConfigError as e:
+            raise ConfigError(f"config file '{p}': {e}") from None
         except yaml.YAMLError as e:
             first = " ".join(str(e).split())[:160]  # YAML's message spans lines; the CLI prints one
             raise ConfigError(f"config file '{p}' is not valid YAML: {first}") from None
