@@ -84,6 +84,16 @@ def cases(tmp: Path):
                    "--set", "sensing.velocity_guard_damping=[1, 2]"], tmp)
     yield ("`export --set sensing.velocity_guard_damping=[1, 2]`", "error naming the key, no file",
            err, rc == 1 and "sensing.velocity_guard_damping" in err and not (tmp / "x2").exists())
+    levels = ["a: &a [x, x, x, x, x, x, x, x, x]"] + [
+        f"{n}: &{n} [" + ", ".join([f"*{p}"] * 9) + "]" for p, n in zip("abcdefgh", "bcdefghi")]
+    (tmp / "bomb.yaml").write_text("\n".join(levels) + "\n")
+    rc, err = cli(["opfb", "train", "--config", "bomb.yaml", "--out", "c6"], tmp)
+    yield ("YAML alias bomb (\"billion laughs\", 9⁹ strings expanded) as a config file",
+           "refused at the first alias, nothing written", err[:130], rc == 1 and "alias" in err and not (tmp / "c6").exists())
+    (tmp / "dup.yaml").write_text("gamma: 0.3\ngamma: 0.5\n")
+    rc, err = cli(["opfb", "train", "--config", "dup.yaml", "--out", "c7"], tmp)
+    yield "config file giving a key twice", "error naming the key and line, not the last one winning", err, \
+        rc == 1 and "'gamma' appears twice" in err and not (tmp / "c7").exists()
     # --- unreliable results ------------------------------------------------------------------
     rc, _ = cli(["opfb", "train", "--out", "n1", "--set", "noise_std=1e-5", *FAST_OPFB], tmp)
     res = json.loads((tmp / "n1" / "result.json").read_text()) if (tmp / "n1" / "result.json").exists() else {}
