@@ -171,3 +171,19 @@ def test_library_rejects_mixed_dtypes_and_bad_batch_shapes():
         WindowHistory(1, 1, 3, -1)
     with pytest.raises(ValueError, match="batch: expected an integer >= 1"):
         WindowHistory(0, 1, 3, 4)
+
+
+def test_result_files_get_the_ordinary_permissions(tmp_path):
+    """Atomic writes go through a mkstemp file (mode 0600); the result must have the mode a plain
+    open() gives under the process umask, so other users and tools can read results as usual."""
+    import os
+
+    from torch_hri.io import atomic_write_json, atomic_write_text
+
+    old = os.umask(0o022)
+    try:
+        a = atomic_write_json({"x": 1}, tmp_path / "r.json")
+        b = atomic_write_text("y", tmp_path / "c.yaml")
+    finally:
+        os.umask(old)
+    assert (a.stat().st_mode & 0o777) == 0o644 and (b.stat().st_mode & 0o777) == 0o644

@@ -22,11 +22,19 @@ import torch
 __all__ = ["atomic_torch_save", "atomic_write_json", "atomic_write_text", "to_jsonable", "safe_torch_load"]
 
 
+def _file_mode() -> int:
+    """0o666 less the process umask: what ``open()`` would give a new file (mkstemp's temp file is 0600)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def _atomic_write(path: str | Path, write) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
     try:
+        os.fchmod(fd, _file_mode())  # results are ordinary files: readable as the umask allows, not 0600
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()

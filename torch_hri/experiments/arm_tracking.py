@@ -162,8 +162,10 @@ class PandaTrackingConfig:
             raise ValueError(f"settings: expected 'tuned' or 'paper', got {self.settings!r}")
         load_plugins(self.plugins)
         resolve_controllers(self.controllers, "arm", self.controller_options)
-        if not self.sim.t_final > 0:
-            raise ValueError(f"sim.t_final: must be > 0, got {self.sim.t_final}")
+        if not (math.isfinite(self.sim.t_final) and self.sim.t_final > 0):
+            raise ValueError(f"sim.t_final: must be a finite time > 0, got {self.sim.t_final}")
+        if not 0 <= self.sim.seed < 2**63:
+            raise ValueError(f"sim.seed: must be in [0, 2^63), got {self.sim.seed}")
         self.sensing.validate()
         for name in ("paper", "tuned"):
             s = getattr(self, name)

@@ -196,6 +196,13 @@ def merge_trial_shards(results: Sequence[dict], shards: Sequence, names: Sequenc
     return merged
 
 
+#: the most randomized trials one command plans (10⁸: hours of CPU; a typo of 10¹² would plan 10¹² / batch
+#: shard objects before anything else is checked)
+MAX_TRIALS = 100_000_000
+#: ``inner eval --trials`` draws each trial's force amplitude from U(0, TRIAL_FORCE_FACTOR · sim.force_amplitude)
+TRIAL_FORCE_FACTOR = 3.0
+
+
 def randomized_trials(cfg: InnerLoopConfig, n_trials: int, names: Sequence[str], t_final: Optional[float] = None,
                       seed: Optional[int] = None, frac: float = 0.9, force_max: float = 3.0, mass_spread: float = 0.3,
                       start: str = "rest", progress: bool = True, batch: Optional[int] = None, backend: str = "local",
@@ -215,8 +222,8 @@ def randomized_trials(cfg: InnerLoopConfig, n_trials: int, names: Sequence[str],
     """
     from torch_hri.shards import ShardStore, plan_shards, run_shards, study_key
 
-    if n_trials < 1:
-        raise ValueError(f"--trials: must be >= 1, got {n_trials}")
+    if not 1 <= n_trials <= MAX_TRIALS:
+        raise ValueError(f"--trials: must be in [1, {MAX_TRIALS}], got {n_trials}")
     if start not in ("rest", "smooth"):
         raise ValueError(f"--trials-start: expected 'rest' or 'smooth', got {start!r}")
     batch = n_trials if batch is None else batch
@@ -338,11 +345,15 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     ap.add_argument("--no-progress", action="store_true")
     add_backend_arguments(ap, 2500, "randomized trials per shard (one batched rollout per controller)")
     args = ap.parse_args(argv)
-    if args.trials < 0:
-        raise ValueError(f"--trials: must be >= 0, got {args.trials}")
+    if not 0 <= args.trials <= MAX_TRIALS:
+        raise ValueError(f"--trials: must be in [0, {MAX_TRIALS}], got {args.trials}")
     check_backend_arguments(args)
     cfg = config_from_args(InnerLoopConfig, args)
     validate_config(cfg)  # before --out is touched
+    if args.trials_t_final is not None and not (math.isfinite(args.trials_t_final)
+                                                and args.trials_t_final >= cfg.sim.dt):
+        raise ValueError(f"--trials-t-final: must be a finite time of at least one step ({cfg.sim.dt} s), "
+                         f"got {args.trials_t_final}")
     # with --trials the directory resumes its own shards; the scenario itself is cheap and rerun
     out = prepare_run_dir(args.out, args.overwrite, resumable=args.trials > 0, extra_records=("trials.json", "shards"))
     prov = provenance(to_dict(cfg), "inner eval")
@@ -354,7 +365,9 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         "controllers": {name: metrics_json(summarize(r)) for name, r in results.items()},
     }
     if args.trials:
+        # the drawn amplitudes scale with the config's force: U(0, 3 a) per trial (3 N at the paper's a = 1)
         trials = randomized_trials(cfg, args.trials, cfg.controllers, args.trials_t_final, start=args.trials_start,
+                                   force_max=TRIAL_FORCE_FACTOR * cfg.sim.force_amplitude,
                                    progress=not args.no_progress, batch=args.batch, backend=args.backend,
                                    address=args.address, workers=args.workers, out=out, resume=not args.no_resume)
         trials["provenance"] = prov

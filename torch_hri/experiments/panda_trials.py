@@ -39,6 +39,7 @@ from torch_hri.config import config_from_args, from_dict, to_dict
 from torch_hri.runs import prepare_run_dir, provenance
 from torch_hri.io import atomic_write_json
 from torch_hri.inner.registry import plugin_digests, resolve_controllers
+from torch_hri.experiments.inner_eval import MAX_TRIALS
 from torch_hri.robots.panda import Panda
 from torch_hri.shards import Shard, ShardStore, add_backend_arguments, check_backend_arguments, plan_shards, run_shards, study_key
 from torch_hri.sim import MujocoPlant, SimulationDiverged
@@ -258,6 +259,10 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     args = parser.parse_args(argv)
     if args.trials < 1 or args.batch < 1:
         raise ValueError(f"--trials and --batch must be >= 1, got {args.trials}, {args.batch}")
+    if args.trials > MAX_TRIALS:
+        raise ValueError(f"--trials: at most {MAX_TRIALS} (each is a seconds-long MuJoCo run), got {args.trials}")
+    if not 0 <= args.seed < 2**63:
+        raise ValueError(f"--seed: must be in [0, 2^63), got {args.seed}")
     if not 0 <= args.init_fraction < 1:
         raise ValueError(f"--init-fraction: must be in [0, 1) to start inside the bounds, got {args.init_fraction}")
     if not (math.isfinite(args.force_max) and args.force_max >= 0):

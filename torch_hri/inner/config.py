@@ -8,6 +8,7 @@ Shared by ``eval.inner_loop``, ``train.inner_loop`` and ``eval.bench_inner``.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import field
 from typing import Dict, Optional, Union
 
@@ -138,6 +139,12 @@ def validate_config(cfg: "InnerLoopConfig") -> None:
     controllers with their options (plugins loaded; each plugin controller built and run for one step,
     :func:`torch_hri.inner.registry.check_controller`). Raises ValueError naming the key or controller."""
     torch_dtype(cfg.dtype)
+    if not (math.isfinite(cfg.sim.dt) and cfg.sim.dt > 0):
+        raise ValueError(f"sim.dt: must be a finite time > 0, got {cfg.sim.dt}")
+    if not (math.isfinite(cfg.sim.t_final) and cfg.sim.t_final >= cfg.sim.dt):
+        raise ValueError(f"sim.t_final: must be a finite time of at least one step ({cfg.sim.dt} s), got {cfg.sim.t_final}")
+    if not 0 <= cfg.seed < 2**63:
+        raise ValueError(f"seed: must be in [0, 2^63), got {cfg.seed}")
     barrier = build_barrier(cfg)
     load_plugins(cfg.plugins)
     options = resolve_controllers(cfg.controllers, "two_link", cfg.controller_options)
