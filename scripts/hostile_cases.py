@@ -94,6 +94,15 @@ def cases(tmp: Path):
     rc, err = cli(["opfb", "train", "--config", "dup.yaml", "--out", "c7"], tmp)
     yield "config file giving a key twice", "error naming the key and line, not the last one winning", err, \
         rc == 1 and "'gamma' appears twice" in err and not (tmp / "c7").exists()
+    rc, err = cli(["inner", "eval", "--trials", "1000000000000", "--out", "b1"], tmp)
+    yield "`inner eval --trials 1000000000000`", "error before anything is planned or written", err, \
+        rc == 1 and "--trials" in err and not (tmp / "b1").exists()
+    rc, err = cli(["inner", "eval", "--set", "seed=99999999999999999999999", "--out", "b2"], tmp)
+    yield "a seed that does not fit in 64 bits", "error naming the key, before the run", err, \
+        rc == 1 and "seed" in err and not (tmp / "b2").exists()
+    rc, err = cli(["inner", "eval", "--set", "sim.t_final=.inf", "--out", "b3"], tmp)
+    yield "`sim.t_final=.inf`", "error naming the key, before the run", err, \
+        rc == 1 and "sim.t_final" in err and not (tmp / "b3").exists()
     # --- unreliable results ------------------------------------------------------------------
     rc, _ = cli(["opfb", "train", "--out", "n1", "--set", "noise_std=1e-5", *FAST_OPFB], tmp)
     res = json.loads((tmp / "n1" / "result.json").read_text()) if (tmp / "n1" / "result.json").exists() else {}
