@@ -319,6 +319,44 @@ def test_memoised_terms_follow_in_place_parameter_edits(arm):
     torch.testing.assert_close(traced(*x), c(*x)[0])
 
 
+
+def test_memo_follows_every_way_of_editing_a_parameter(arm):
+    """The controller never returns a torque of parameters it no longer has: after an edit through
+    ``.data`` (which bumps no version counter), ``load_state_dict``, ``.to()`` and an optimizer step,
+    the torque equals a fresh controller's with the same parameters."""
+    def fresh_tau(c, x):
+        f = copy.deepcopy(c)
+        for m in f.modules():
+            memo_clear(m)
+        return f(*x)[0]
+
+    c = CONTROLLERS["ablf_nn"](arm)
+    c.reset((4,))
+    c.compensator.W = torch.randn(c.compensator.W.shape, dtype=D, generator=torch.Generator().manual_seed(1))
+    x = _inputs()
+    t0, _ = c(*x)
+    c.log_K2.data.add_(0.5)  # research code's in-place edit
+    t1, _ = c(*x)
+    assert not torch.allclose(t0, t1)
+    torch.testing.assert_close(t1, fresh_tau(c, x), rtol=0, atol=0)
+    c.compensator.rbf.log_variance.data.clamp_(max=-0.5)  # a projection through .data
+    torch.testing.assert_close(c(*x)[0], fresh_tau(c, x), rtol=0, atol=0)
+    sd = copy.deepcopy(c.state_dict())
+    sd["log_k_i"] = sd["log_k_i"] + 0.3
+    c.load_state_dict(sd)
+    torch.testing.assert_close(c(*x)[0], fresh_tau(c, x), rtol=0, atol=0)
+    c32 = copy.deepcopy(c).to(torch.float32)
+    x32 = tuple(t.float() for t in x)
+    torch.testing.assert_close(c32(*x32)[0], fresh_tau(c, x).float(), rtol=1e-5, atol=1e-5)
+    c.log_k_i.requires_grad_(True)
+    opt = torch.optim.SGD([c.log_k_i], lr=0.1)
+    tau, _ = c(*x)
+    tau.square().sum().backward()
+    opt.step()
+    with torch.no_grad():
+        torch.testing.assert_close(c(*x)[0], fresh_tau(c, x), rtol=0, atol=0)
+
+
 def test_gradients_flow_through_the_gains_and_widths(arm):
     c = CONTROLLERS["ablf_nn"](arm)
     c.reset((4,))

@@ -3,9 +3,11 @@
 A control step at batch 1 is dominated by per-op dispatch, so recomputing tensors that only depend on
 slowly changing state every step costs real time: the positive gains exp(log k), the RBF network's
 quadratic form (~12 ops), the Panda's FK pass shared by G(q), Jᵀ(q)f and M(q) at the same q.
-:func:`memo` keeps such a value next to its owner, keyed on the *identity, version counter and storage* of
-the tensors it was built from, so in-place edits (an optimizer step, ``load_state_dict``, ``.to()``,
-``with torch.no_grad(): p.copy_(...)``) rebuild it without anyone having to call a refresh.
+:func:`memo` keeps such a value next to its owner, keyed on the *identity, version counter, storage and
+values* of the tensors it was built from, so in-place edits (an optimizer step, ``load_state_dict``,
+``.to()``, ``with torch.no_grad(): p.copy_(...)``, and ``p.data.add_(...)``, which changes neither the
+version nor the storage) rebuild it without anyone having to call a refresh. The value check is one
+``torch.equal`` per key against a copy taken when the value was built.
 
 The memo is an eager-mode device only. It steps aside, calling ``build()`` directly, whenever
 keeping Python state would be wrong or invisible to the tool at hand:
@@ -48,9 +50,14 @@ _get_tracing_state = torch._C._get_tracing_state
 _functorch_active = torch._C._functorch.peek_interpreter_stack
 
 
-def memo(owner: object, slot: str, keys: Tuple[torch.Tensor, ...], build: Callable[[], T]) -> T:
+def memo(owner: object, slot: str, keys: Tuple[torch.Tensor, ...], build: Callable[[], T],
+         check_values: bool = True) -> T:
     """``build()``, reused while every tensor in ``keys`` is the same object with the same version
-    counter and storage; see the module docstring for when it is bypassed."""
+    counter, storage and values; see the module docstring for when it is bypassed.
+
+    ``check_values=False`` skips the value comparison: for keys that are the call's own inputs (the
+    robot models' FK pass keyed on the ``q`` a control step passes to G(q), Jᵀ(q)f and M(q)), not
+    parameters someone may edit through ``.data``."""
     if _get_tracing_state() is not None or _functorch_active() is not None or torch.compiler.is_compiling():
         return build()
     # plain loops, not generators: this runs several times per control step and must stay far
@@ -70,15 +77,17 @@ def memo(owner: object, slot: str, keys: Tuple[torch.Tensor, ...], build: Callab
     if store is None:
         store = owner.__dict__[_SLOT] = {}
     hit = store.get(slot)
-    # module.to()/.double() swap a parameter's storage without bumping its version: hence data_ptr
+    # module.to()/.double() swap a parameter's storage without bumping its version: hence data_ptr.
+    # An edit through ``.data`` (``p.data.add_(1)``, ``p.data.clamp_()``) bumps neither the version nor
+    # the storage: hence the values themselves, compared with the copies taken at build time.
     if hit is not None and hit[1] == stamp and len(hit[0]) == len(keys):
-        for a, b in zip(hit[0], keys):
-            if a is not b:
+        for a, b, v in zip(hit[0], keys, hit[3]):
+            if a is not b or (check_values and not torch.equal(v, b)):
                 break
         else:
             return hit[2]
     val = build()
-    store[slot] = (keys, stamp, val)
+    store[slot] = (keys, stamp, val, [t.detach().clone() for t in keys] if check_values else [None] * len(keys))
     return val
 
 

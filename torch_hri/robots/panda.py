@@ -278,7 +278,7 @@ class Panda:
     def _frames(self, q: torch.Tensor) -> torch.Tensor:
         """The 7 joint-body poses and the TCP pose: (..., 8, 4, 4), memoised as described in joint_frames."""
         self._check_q("q", q)
-        return memo(self, "frames", (q,), lambda: self._joint_frames(q))
+        return memo(self, "frames", (q,), lambda: self._joint_frames(q), check_values=False)
 
     def _joint_frames(self, q: torch.Tensor) -> torch.Tensor:
         if self.kinematics == "pytorch_kinematics":

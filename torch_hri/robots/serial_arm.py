@@ -214,7 +214,7 @@ class SerialArm:
     def _frames(self, q: torch.Tensor) -> torch.Tensor:
         """World poses of the n moving links and the TCP: (..., n + 1, 4, 4) (memoised on ``q``)."""
         self._check_q("q", q)
-        return memo(self, "frames", (q,), lambda: self._chain_frames(q))
+        return memo(self, "frames", (q,), lambda: self._chain_frames(q), check_values=False)
 
     def _chain_frames(self, q: torch.Tensor) -> torch.Tensor:
         ret = self._chain_like(q).forward_kinematics(q.reshape(-1, self.n_dof), end_only=False)
