@@ -202,6 +202,7 @@ def test_width_and_normalisation_are_differentiable():
 
 def test_step_rejects_nan_inputs_and_bad_dt_without_touching_the_weights():
     c = RBFCompensator(2, layout="per_joint", gamma=10.0)
+    c.reset([3])
     sig = {k: 0.1 * torch.ones(3, 2, dtype=torch.float64) for k in c.signal_names}
     _, S = c(sig)
     c.step(S, 0.1 * torch.ones(3, 2, dtype=torch.float64), 1e-3)
@@ -234,3 +235,21 @@ def test_controller_with_nan_weights_raises_instead_of_nan_torque():
     z = torch.zeros(1, 2, dtype=torch.float64)
     with pytest.raises(ValueError, match="network weights are not finite"):
         ctrl(z, z, z, z, z, z)
+
+
+def test_one_robots_data_never_updates_another_robots_weights():
+    """Batch shapes of the update and of the per-robot weights must agree: batch-1 data against
+    batch-4 weights, or batched data against unbatched weights (which used to grow them silently),
+    is a ValueError naming both shapes, and the weights are untouched."""
+    c = RBFCompensator(2, layout="per_joint", gamma=10.0)
+    c.reset([4])
+    sig = {k: 0.1 * torch.ones(1, 2, dtype=torch.float64) for k in c.signal_names}
+    _, S = c(sig)
+    W0 = c.W.clone()
+    with pytest.raises(ValueError, match=r"batch shapes \(1,\), \(1,\) do not match the weights' batch shape \(4,\)"):
+        c.step(S, 0.1 * torch.ones(1, 2, dtype=torch.float64), 1e-3)
+    assert torch.equal(c.W, W0)
+    c.reset()
+    with pytest.raises(ValueError, match=r"call reset\(\[1\]\)"):
+        c.step(S, 0.1 * torch.ones(1, 2, dtype=torch.float64), 1e-3)
+    assert c.W.shape == (2, 1, c.num_nodes) or c.W.dim() == 3

@@ -126,9 +126,14 @@ class InnerController(ControlModule):
             raise ValueError(f"q, qd, q_r, qd_r, qdd_r, f: batch shapes {sorted(shapes)} do not broadcast") from None
         if self.requires_inside and self.barrier is not None:
             self.barrier.check_inside(q - q_r, q_r, what="q - q_r")
+        batch = torch.broadcast_shapes(*shapes)
         for comp in self.compensators():  # NaN weights would give NaN torques: refuse to act on them
             if not bool(torch.isfinite(comp.W).all()):
                 raise ValueError(f"{type(self).__name__}: the network weights are not finite; reset() or reload them")
+            wb = tuple(comp.W.shape[:-3])
+            if wb and wb != tuple(batch):  # per-robot weights: robot i's inputs, robot i's weights
+                raise ValueError(f"q, qd, q_r, qd_r, qdd_r, f: batch shape {tuple(batch)} does not match the network "
+                                 f"weights' batch shape {wb}; call reset({list(batch)}) first")
 
     def _saturate(self, tau: Tensor) -> Tuple[Tensor, Tensor]:
         """(τ_sat, τ − τ_sat): the clipped amount is zeros without a torque limit."""

@@ -142,16 +142,26 @@ def _num_steps(dt: float, t_final: float) -> int:
     return n
 
 
-def _initial(controller, q0, qd0, reference, force):
+def _initial(controller, q0, qd0, reference, force, reset: bool = True):
     t0 = torch.zeros((), dtype=q0.dtype, device=q0.device)  # keeps the reference on q0's device
     q_r, qd_r, qdd_r = reference(t0)
     f = force(t0)
     batch = torch.broadcast_shapes(q0.shape, qd0.shape)[:-1]
     q0, qd0 = q0.expand(batch + q0.shape[-1:]), qd0.expand(batch + qd0.shape[-1:])
     # Validate once on the initial state (shapes, dtype, NaN, inside the barrier) before anything
-    # is reset; the per-step checks are then switched off.
-    controller.check_inputs(q0, qd0, q_r.expand_as(q0), qd_r.expand_as(q0), qdd_r.expand_as(q0),
-                            f.expand(batch + f.shape[-1:]))
+    # is reset; the per-step checks are then switched off. Per-robot weights of another batch (a
+    # previous run's) are checked as the reset that follows will shape them, and put back on an error.
+    args = (q0, qd0, q_r.expand_as(q0), qd_r.expand_as(q0), qdd_r.expand_as(q0), f.expand(batch + f.shape[-1:]))
+    stale = [c for c in controller.compensators() if tuple(c.W.shape[:-3]) not in ((), tuple(batch))] if reset else []
+    saved = [(c, c.W, c.W_f) for c in stale]
+    for c in stale:
+        c.reset(list(batch))
+    try:
+        controller.check_inputs(*args)
+    except BaseException:
+        for c, W, W_f in saved:
+            c.W, c.W_f = W, W_f
+        raise
     return q0, qd0, batch
 
 
@@ -189,7 +199,7 @@ def rollout(plant: Plant, controller, reference: Callable, force: Callable, q0: 
     n_steps = _num_steps(dt, t_final)
     if record_every < 1:
         raise ValueError(f"record_every: must be >= 1, got {record_every}")
-    q, qd, batch = _initial(controller, q0, qd0, reference, force)
+    q, qd, batch = _initial(controller, q0, qd0, reference, force, reset)
     if reset:
         controller.reset(batch)
     comp = _network(controller)
