@@ -182,6 +182,27 @@ def cases(tmp: Path):
     obs = lib(lambda: h.push_output(torch.tensor([[float("nan"), 0.0, 0.0]], dtype=torch.float64)))
     yield "`WindowHistory.push_output` with NaN", "ValueError, buffers untouched", obs, "ValueError" in obs and h.n_outputs == 0
 
+    # a controller must never return a torque of parameters it no longer has, nor mix robots' data
+    from torch_hri.memo import memo_clear
+
+    good = RBFCompensator(2, layout="per_joint")
+    ctrl = ABLFController(TwoLinkArm(), AsymmetricBarrier(k_a=1.0, k_b=1.2, n_dof=2), compensator=good)
+    ctrl.reset([1])
+    x = (0.1 * torch.ones(1, 2, dtype=torch.float64),) + (z,) * 5
+    ctrl(*x)
+    ctrl.log_K2.data.add_(1.0)  # research code's in-place edit: no version counter moves
+    tau = ctrl(*x)[0]
+    for m in ctrl.modules():
+        memo_clear(m)
+    fresh = ctrl(*x)[0]
+    yield ("`ctrl.log_K2.data.add_(1.0)` between two calls", "the next torque is the new gains' torque",
+           f"max |τ − τ_fresh| = {float((tau - fresh).abs().max()):.1e} N·m", torch.equal(tau, fresh))
+    ctrl.reset([4])
+    W0 = good.W.clone()
+    obs = lib(lambda: ctrl(*x))
+    yield "batch-1 inputs against batch-4 network weights", "ValueError naming both shapes, weights untouched", \
+        obs, "ValueError" in obs and "(4,)" in obs and torch.equal(good.W, W0)
+
     # --- arm files for torch-hri tracking / demo --robot ------------------------------------------
     body = '<inertial pos="0 0 0.1" mass="1" diaginertia="0.01 0.01 0.01"/>'
     arms = {
