@@ -293,7 +293,9 @@ def add_config_arguments(parser: argparse.ArgumentParser, default_config: str | 
     """Add ``--config PATH`` and repeatable ``--set key=value`` to a CLI parser; with ``plugins``, also
     repeatable ``--plugin FILE.py`` (controllers of :mod:`torch_hri.inner.registry`; the config needs a
     ``plugins`` key)."""
-    parser.add_argument("--config", default=default_config, help="YAML config file")
+    parser.add_argument("--config", default=default_config,
+                        help="YAML config file" + (f" (default: the shipped {default_config})" if default_config
+                                                   else " (default: the config dataclass's defaults)"))
     if plugins:
         parser.add_argument("--plugin", dest="plugins", action="append", default=[], metavar="FILE.py",
                             help="a Python file that registers controllers (register_controller); repeatable; "

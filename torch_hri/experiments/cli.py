@@ -52,8 +52,9 @@ def _usage() -> str:
     width = max(len(" ".join(k)) for k in COMMANDS)
     lines = [f"usage: torch-hri COMMAND [ARGS ...]   (torch-hri {__version__})", "", "commands:"]
     for words, (_, twin, what) in COMMANDS.items():
-        lines.append(f"  {' '.join(words):<{width}}  {what}  [python -m {twin}]")
-    lines += ["", "torch-hri COMMAND --help shows a command's flags."]
+        lines.append(f"  {' '.join(words):<{width}}  {what}")
+    lines += ["", "torch-hri COMMAND --help shows a command's flags. In a checkout, each command also runs as",
+              "python -m eval.* / train.* (e.g. python -m eval.panda_tracking); an installed wheel has torch-hri only."]
     return "\n".join(lines)
 
 

@@ -40,7 +40,9 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         ValueError: if ``--out`` already holds another run.
         SimulationDiverged: if a controller drives the plant unstable.
     """
-    parser = experiment_parser(prog or "python -m eval.panda_tracking", __doc__, default_config=None, plugins=True)
+    # the shipped Table II config is the default, so a bare run is the documented comparison
+    parser = experiment_parser(prog or "python -m eval.panda_tracking", __doc__, default_config="configs/panda_tracking.yaml",
+                               plugins=True)
     args = parser.parse_args(argv)
     cfg = config_from_args(PandaTrackingConfig, args)
     cfg.validate()

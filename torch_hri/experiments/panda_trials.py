@@ -248,7 +248,8 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
             an unreadable shard file, or bad backend flags (see :func:`torch_hri.shards.check_backend_arguments`).
         ConfigError: for a bad config file, key or value.
     """
-    parser = experiment_parser(prog or "python -m eval.panda_trials", __doc__, default_config=None, plugins=True)
+    parser = experiment_parser(prog or "python -m eval.panda_trials", __doc__, default_config="configs/panda_tracking.yaml",
+                               plugins=True)
     parser.add_argument("--trials", type=int, default=100)
     add_backend_arguments(parser, 50, "trials per shard (robots per batched plant)")
     parser.add_argument("--seed", type=int, default=0)
