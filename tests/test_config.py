@@ -95,3 +95,11 @@ def test_duplicate_yaml_keys_and_huge_inputs_are_errors(tmp_path):
     with pytest.raises(ConfigError) as e:  # the echoed value is cut: the error stays one short line
         apply_overrides(OPFBConfig(), ["gamma=[" + "1, " * 100000 + "1]"])
     assert len(str(e.value)) < 300
+
+
+def test_strict_loader_keeps_valid_yaml_and_names_odd_keys():
+    from torch_hri.config import ConfigError, _yaml_load
+
+    assert _yaml_load("a:\n  <<: {x: 1, y: 2}\n  y: 3\n") == {"a": {"x": 1, "y": 3}}  # an inline merge, no alias
+    with pytest.raises(ConfigError, match="the key at line 1 is a list or mapping"):
+        _yaml_load("? [1, 2]\n: x\n")

@@ -484,3 +484,24 @@ def test_every_registered_controller_keeps_the_contract(name, dialect):
     assert bool(torch.isfinite(tau2).all())
     ctrl.reset([4])
     torch.testing.assert_close(ctrl(q, qd, q_r, qd_r, qdd_r, f)[0], tau, rtol=0, atol=0)
+
+
+def test_per_robot_weights_accept_a_shared_reference_and_a_single_robot(arm):
+    """The batch rule is the robots' own state against the per-robot weights: a network on the shared
+    reference (unbatched S) adapts every robot's weights from its own z2; reset([1]) with unbatched
+    inputs is one robot; only a state of another batch is refused."""
+    bar = _barrier()
+    ref_net = RBFCompensator(N, inputs="reference", scale=1.5, gamma=5.0)
+    c = ABLFController(arm, bar, k_i=5.0, K2=2.0, compensator=ref_net)
+    c.reset([4])
+    q, qd, q_r, qd_r, qdd_r, f = _inputs(B=(4,), zmax=0.3)
+    tau, d = c(q, qd, q_r[0], qd_r[0], qdd_r[0], f[0])
+    c.adapt(d, 1e-3)
+    assert ref_net.W.shape[0] == 4 and tau.shape == (4, N)
+    one = ABLFController(arm, bar, k_i=5.0, K2=2.0, compensator=_net())
+    one.reset([1])
+    t1, d1 = one(q[0], qd[0], q_r[0], qd_r[0], qdd_r[0], f[0])
+    one.adapt(d1, 1e-3)
+    assert one.compensator.W.shape[0] == 1
+    with pytest.raises(ValueError, match=r"q, qd: batch shape \(2,\) does not match the network weights' batch shape \(4,\)"):
+        c(q[:2], qd[:2], q_r[:2], qd_r[:2], qdd_r[:2], f[:2])

@@ -60,7 +60,14 @@ class _StrictLoader(yaml.SafeLoader):
     def construct_mapping(self, node, deep=False):  # noqa: D401 - PyYAML's hook
         seen = set()
         for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":  # `<<: {...}` is merged by PyYAML itself
+                continue
             key = self.construct_object(key_node, deep=deep)
+            try:
+                hash(key)
+            except TypeError:
+                raise ConfigError(f"the key at line {key_node.start_mark.line + 1} is a list or mapping; config keys "
+                                  f"are names") from None
             if key in seen:
                 raise ConfigError(f"key '{key}' appears twice in one mapping (line {key_node.start_mark.line + 1}); "
                                   f"give it once")
@@ -217,8 +224,9 @@ def from_dict(cls: type[T], data: dict[str, Any] | None, prefix: str = "") -> T:
 
 
 def _parse_value(text: str, key: str = "") -> Any:
-    if len(text.encode()) > MAX_CONFIG_BYTES:
-        raise ConfigError(f"config key '{key}': override value of {len(text.encode())} bytes; at most "
+    size = len(text.encode(errors="surrogateescape"))
+    if size > MAX_CONFIG_BYTES:
+        raise ConfigError(f"config key '{key}': override value of {size} bytes; at most "
                           f"{MAX_CONFIG_BYTES} are read")
     try:
         return _yaml_load(text)

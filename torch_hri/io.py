@@ -22,11 +22,14 @@ import torch
 __all__ = ["atomic_torch_save", "atomic_write_json", "atomic_write_text", "to_jsonable", "safe_torch_load"]
 
 
-def _file_mode() -> int:
-    """0o666 less the process umask: what ``open()`` would give a new file (mkstemp's temp file is 0600)."""
-    mask = os.umask(0)
+def _read_umask() -> int:
+    mask = os.umask(0)  # the only portable way to read it; done once, at import, before any thread
     os.umask(mask)
-    return 0o666 & ~mask
+    return mask
+
+
+#: what ``open()`` gives a new file under the process umask (mkstemp's temp file is 0600)
+_FILE_MODE = 0o666 & ~_read_umask()
 
 
 def _atomic_write(path: str | Path, write) -> Path:
@@ -34,11 +37,14 @@ def _atomic_write(path: str | Path, write) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
     try:
-        os.fchmod(fd, _file_mode())  # results are ordinary files: readable as the umask allows, not 0600
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()
             os.fsync(f.fileno())
+        try:  # results are ordinary files, readable as the umask allows; a filesystem without modes is fine
+            os.chmod(tmp, _FILE_MODE)
+        except OSError:
+            pass
         os.replace(tmp, path)  # atomic on POSIX: readers never see a half-written file
     except BaseException:
         if os.path.exists(tmp):

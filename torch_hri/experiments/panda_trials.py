@@ -273,6 +273,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     # the trials run --controller alone: the recorded config says so, and its options are the ones used
     resolve_controllers([args.controller], "arm", {}, key="--controller")
     cfg.controllers = [args.controller]
+    cfg.controller_options = {k: v for k, v in cfg.controller_options.items() if k == args.controller}
     cfg.validate()
     panda = Panda(build_chain=False)
     plant = make_plant(cfg, kinematics=panda)

@@ -40,6 +40,7 @@ barrier, raising before any state changes; benchmarks and the rollout's inner st
 
 from __future__ import annotations
 
+import math
 from typing import List, NamedTuple, Optional, Tuple
 
 import torch
@@ -126,14 +127,16 @@ class InnerController(ControlModule):
             raise ValueError(f"q, qd, q_r, qd_r, qdd_r, f: batch shapes {sorted(shapes)} do not broadcast") from None
         if self.requires_inside and self.barrier is not None:
             self.barrier.check_inside(q - q_r, q_r, what="q - q_r")
-        batch = torch.broadcast_shapes(*shapes)
+        # the robots' own state (q, q̇) sets the batch; the reference and the force may broadcast
+        state = tuple(torch.broadcast_shapes(q.shape[:-1], qd.shape[:-1]))
         for comp in self.compensators():  # NaN weights would give NaN torques: refuse to act on them
             if not bool(torch.isfinite(comp.W).all()):
                 raise ValueError(f"{type(self).__name__}: the network weights are not finite; reset() or reload them")
             wb = tuple(comp.W.shape[:-3])
-            if wb and wb != tuple(batch):  # per-robot weights: robot i's inputs, robot i's weights
-                raise ValueError(f"q, qd, q_r, qd_r, qdd_r, f: batch shape {tuple(batch)} does not match the network "
-                                 f"weights' batch shape {wb}; call reset({list(batch)}) first")
+            one = math.prod(wb) == 1 and math.prod(state) == 1
+            if wb and wb != state and not one:  # per-robot weights: robot i's state, robot i's weights
+                raise ValueError(f"q, qd: batch shape {state} does not match the network weights' batch shape {wb}; "
+                                 f"call reset({list(state)}) first")
 
     def _saturate(self, tau: Tensor) -> Tuple[Tensor, Tensor]:
         """(τ_sat, τ − τ_sat): the clipped amount is zeros without a torque limit."""

@@ -479,11 +479,17 @@ class RBFCompensator(nn.Module):
             raise ValueError(f"z2: expected shape (..., {self.n_dof}), got {tuple(z2.shape)}")
         if S.dim() < 2 or tuple(S.shape[-2:]) != (self.G, self.num_nodes):
             raise ValueError(f"S: expected shape (..., {self.G}, {self.num_nodes}), got {tuple(S.shape)}")
-        # one robot's data must never update another's weights: the update's batch is the weights' batch
+        # one robot's data must never update another's weights: z2 (each robot's own error) has the
+        # weights' batch; S may broadcast (a network on the shared reference alone has an unbatched S)
         wb, sb, zb = tuple(self.W.shape[:-3]), tuple(S.shape[:-2]), tuple(z2.shape[:-1])
-        if sb != wb or zb != wb:
+        single = math.prod(zb) == 1 and math.prod(wb) == 1 and len(zb) <= len(wb)
+        try:
+            s_ok = torch.broadcast_shapes(sb, wb) == torch.Size(wb)
+        except RuntimeError:
+            s_ok = False
+        if not ((zb == wb or single) and s_ok):
             raise ValueError(f"S, z2: batch shapes {sb}, {zb} do not match the weights' batch shape {wb}; "
-                             f"call reset({list(sb)}) for per-robot weights of that batch")
+                             f"call reset({list(zb)}) for per-robot weights of that batch")
 
     @torch.jit.export
     def reset(self, batch_shape: List[int] = ()) -> None:

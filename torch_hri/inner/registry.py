@@ -412,6 +412,23 @@ def loaded_plugins() -> Dict[str, List[str]]:
     return {k: list(v) for k, v in _PLUGINS.items()}
 
 
+def _tensor_kind(ctrl, robot):
+    """(dtype, device) the command will feed: the controller's own (its ``dtype``/``device`` or first
+    floating tensor), else the robot model's, else float64 on the CPU."""
+    import torch
+
+    for owner in (ctrl, robot):
+        dt, dev = getattr(owner, "dtype", None), getattr(owner, "device", None)
+        if isinstance(dt, torch.dtype) and dt.is_floating_point:
+            return dt, dev if isinstance(dev, torch.device) else torch.device("cpu")
+        tensors = list(owner.parameters()) + list(owner.buffers()) if isinstance(owner, torch.nn.Module) else [
+            v for v in vars(owner).values() if isinstance(v, torch.Tensor)]
+        for t in tensors:
+            if t.is_floating_point():
+                return t.dtype, t.device
+    return torch.float64, torch.device("cpu")
+
+
 def check_controller(name: str, ctx: ControllerContext, options: Any = None, batch: int = 2) -> None:
     """Build a throwaway instance of a plugin controller and run one step on a batch of ``batch`` robots
     sitting on the reference (z1 = 0; the task's first sample when ``ctx.reference`` has one, else the
@@ -429,16 +446,16 @@ def check_controller(name: str, ctx: ControllerContext, options: Any = None, bat
     ctrl = build_controller(name, ctx, options)
     robot = ctx.robot
     n, m = int(robot.n_dof), int(getattr(robot, "force_dim", 3))
-    dtype = torch.float64
+    dtype, device = _tensor_kind(ctrl, robot)
     ref = ctx.reference
     if ref is not None and hasattr(ref, "q_r"):
-        q_r, qd_r, qdd_r = (getattr(ref, k)[0].to(dtype) for k in ("q_r", "qd_r", "qdd_r"))
+        q_r, qd_r, qdd_r = (getattr(ref, k)[0] for k in ("q_r", "qd_r", "qdd_r"))
     else:
         home = getattr(robot, "q_home", None)
-        q_r = torch.zeros(n, dtype=dtype) if home is None else torch.as_tensor(home, dtype=dtype)
-        qd_r, qdd_r = torch.zeros(n, dtype=dtype), torch.zeros(n, dtype=dtype)
-    q_r, qd_r, qdd_r = (x.expand(batch, n).clone() for x in (q_r, qd_r, qdd_r))
-    f = torch.zeros(batch, m, dtype=dtype)
+        q_r = torch.zeros(n) if home is None else torch.as_tensor(home)
+        qd_r, qdd_r = torch.zeros(n), torch.zeros(n)
+    q_r, qd_r, qdd_r = (x.to(dtype=dtype, device=device).expand(batch, n).clone() for x in (q_r, qd_r, qdd_r))
+    f = torch.zeros(batch, m, dtype=dtype, device=device)
     where = f"controller {name!r} ({spec.origin})"
     try:
         ctrl.reset([batch])
