@@ -41,10 +41,19 @@ def test_sigkill_at_random_points_then_resume_gives_the_uninterrupted_records(tm
     killed_with_partial = 0
     for attempt in range(3):
         out = tmp_path / f"run{attempt}"
-        # kill 1..3 times at random moments, resuming in between
-        for _ in range(rng.randint(1, 3)):
+        # kill 1..3 times at random moments, resuming in between. Most of a short run is start-up, so
+        # a uniformly random moment often lands before the first shard is saved; the first kill of the
+        # first attempt therefore waits for a saved shard and strikes a random moment after it, so a
+        # resume from a partial run is always exercised (the others stay uniformly random).
+        for k in range(rng.randint(1, 3)):
             p = subprocess.Popen(_cmd(out), cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-            time.sleep(rng.uniform(0.3, max(0.5, full)))
+            if attempt == 0 and k == 0:
+                deadline = time.monotonic() + 10 * full
+                while p.poll() is None and not list(out.glob("shards/*/shard-*.json")) and time.monotonic() < deadline:
+                    time.sleep(0.01)
+                time.sleep(rng.uniform(0.0, 0.05))
+            else:
+                time.sleep(rng.uniform(0.3, max(0.5, full)))
             if p.poll() is None:
                 p.send_signal(signal.SIGKILL)
             p.wait(timeout=60)
