@@ -30,7 +30,7 @@ import yaml
 from torch_hri.inner.baselines import FRANKA_D, FRANKA_K
 from torch_hri.config import OutputSection, to_dict
 from torch_hri.inner import AsymmetricBarrier
-from torch_hri.inner.builtin_controllers import make_barrier, make_compensator  # noqa: F401 (re-exported)
+from torch_hri.inner.builtin_controllers import make_barrier
 from torch_hri.inner.registry import (ControllerContext, build_controller, check_controller, load_plugins,
                                       options_field, plugins_field, resolve_controllers)
 from torch_hri.runs import prepare_run_dir, provenance

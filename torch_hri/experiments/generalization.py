@@ -190,11 +190,6 @@ for _name in CONTROLLERS:
     _register_builtin(_name, {"generalization": _study_controller(_name)}, _STUDY[_name])
 
 
-def _limits():
-    panda = Panda(build_chain=False)
-    return panda.q_min, panda.q_max
-
-
 def run_one(name: str, controller, plant, ref, barrier, cfg: GeneralizationConfig, writer=None):
     """Run and score one controller; returns (log, metrics). A diverged simulation is reported
     (``"diverged": true`` and the error) instead of aborting the comparison; its log is None."""
@@ -336,8 +331,10 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     missing = [n for n in cfg.controllers if n in NEEDS_CHECKPOINT and args.checkpoint is None]
     if missing:  # before --out is touched
         raise ValueError(f"controller {missing[0]!r} needs --checkpoint")
-    ctx = ControllerContext(robot=Panda(build_chain=False), dialect="generalization", config=cfg, validate=False,
-                            barrier=AsymmetricBarrier.from_joint_limits(*_limits(), cfg.ablf.bound_margin),
+    panda = Panda(build_chain=False)
+    # eq. 39: time-varying bounds that keep q inside the joint limits minus a margin (as the Panda tracking benchmark)
+    barrier = AsymmetricBarrier.from_joint_limits(panda.q_min, panda.q_max, cfg.ablf.bound_margin)
+    ctx = ControllerContext(robot=panda, dialect="generalization", config=cfg, validate=False, barrier=barrier,
                             checkpoint=args.checkpoint)
     for name, opts in resolve_controllers(cfg.controllers, "generalization", cfg.controller_options).items():
         check_controller(name, ctx, opts)  # a plugin's constructor and one step, before --out is touched
@@ -350,15 +347,11 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     prov = provenance(to_dict(cfg), "generalization")
     atomic_write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False), out / "config.yaml")
 
-    panda = Panda(build_chain=False)
     task = SinusoidTask(SinusoidConfig(motion=cfg.task.motion))
     task.check(panda.q_min, panda.q_max)
     plant = make_plant(cfg.plant)
     T = int(round(cfg.task.t_final / plant.dt))
     ref = task.joint_reference(torch.arange(T, dtype=torch.float64) * plant.dt)
-    m = cfg.ablf.bound_margin
-    # eq. 39: time-varying bounds that keep q inside the joint limits minus a margin (as the Panda tracking benchmark)
-    barrier = AsymmetricBarrier.from_joint_limits(panda.q_min, panda.q_max, m)
     ctrls = {name: build_controller(name, cfg, panda, barrier, args.checkpoint) for name in cfg.controllers}
     writer = None
     if cfg.output.tensorboard:

@@ -50,7 +50,7 @@ home pose q_h: the joint inertia m_i = M(q_h)_ii (armature included) and the tor
 
 Explicit per-joint values in a config always win; a list of the wrong length is an error naming
 the key. The network's input scales come from the task's reference (its joint ranges and peak
-velocities, :func:`~torch_hri.experiments.panda_tracking.make_compensator`), so they follow the arm too.
+velocities, :func:`~torch_hri.inner.builtin_controllers.make_compensator`), so they follow the arm too.
 """
 
 from __future__ import annotations

@@ -55,14 +55,12 @@ __all__ = [
     "PluginError",
     "DIALECTS",
     "register_controller",
-    "unregister_controller",
     "controller_spec",
     "controller_names",
     "registered_controllers",
     "resolve_controllers",
     "build_controller",
     "load_plugins",
-    "loaded_plugins",
     "plugin_digests",
     "check_controller",
     "options_field",
@@ -241,16 +239,6 @@ def _register_builtin(name: str, builders: Dict[str, Callable], description: str
     _register(ControllerSpec(name, options, dict(builders), origin, description), replace=True)
 
 
-def unregister_controller(name: str) -> None:
-    """Remove ``name`` (a test's or a notebook's own registration); KeyError if it is not registered."""
-    if name not in _REGISTRY:
-        raise KeyError(f"controller {name!r} is not registered")
-    del _REGISTRY[name]
-    for names in _PLUGINS.values():
-        if name in names:
-            names.remove(name)
-
-
 def _ensure_builtins() -> None:
     from . import builtin_controllers  # noqa: F401  (registers the shipped controllers on import)
 
@@ -405,11 +393,6 @@ def load_plugins(paths: Iterable[str], key: str = "plugins") -> List[str]:
         _PLUGINS[resolved] = added
         names += added
     return names
-
-
-def loaded_plugins() -> Dict[str, List[str]]:
-    """``{resolved plugin path: [names it registered]}`` of the plugins loaded in this process."""
-    return {k: list(v) for k, v in _PLUGINS.items()}
 
 
 def _tensor_kind(ctrl, robot):
