@@ -199,3 +199,36 @@ def test_demo_estimate_on_the_exact_plant_has_no_bias(tmp_path):
     assert fs["source"] == "joint_torque_estimate"
     assert max(abs(v) for v in fs["error_mean_N"]) < 0.1
     assert max(fs["error_rms_N"]) < 1.0
+
+
+def test_link_side_sensors_do_not_see_the_drive_losses(panda):
+    """Exact masses, but the plant's joints carry extra damping and Coulomb friction the nominal model lacks.
+    Fed the motor torque alone, the observer's residual holds those losses (a force error that grows with the
+    motion); fed τ + MujocoPlant.joint_losses() (a link-side sensor, after the drive), it is J(q_{k−1})ᵀ F_{k−1}
+    again to round-off (mj_jacSite): the losses MuJoCo applied are exactly what joint_losses reports."""
+    pert = PerturbationConfig(mass_scale=(1.0, 1.0), extra_damping=(0.3, 0.5), frictionloss=(0.2, 0.3))
+    plant = MujocoPlant(1, kinematics=panda, perturbation=pert, seed=2)
+    kw = dict(observer_gain=1 / plant.dt, cutoff_hz=None, pinv_damping=0.0, torque_limit=plant.torque_limit)
+    link = JointTorqueForceEstimate(panda, plant.dt, **kw)
+    motor = JointTorqueForceEstimate(panda, plant.dt, **kw)
+    g = torch.Generator().manual_seed(4)
+    st = plant.reset(panda.q_home[None].double(), torch.zeros(1, 7, dtype=torch.float64))
+    assert torch.equal(plant.joint_losses(), torch.zeros(1, 7, dtype=torch.float64))
+    ref, worst_link, worst_motor, biggest_loss = None, 0.0, 0.0, 0.0
+    for k in range(200):
+        link(st.q, st.qd)
+        motor(st.q, st.qd)
+        if ref is not None:
+            worst_link = max(worst_link, float((link.r - ref).abs().max()))
+            worst_motor = max(worst_motor, float((motor.r - ref).abs().max()))
+        F = torch.tensor([[2.0 * np.sin(0.03 * k), 1.0, -3.0]], dtype=torch.float64)
+        ref = torch.tensor(_site_jacobian(plant.models[0], st.q[0].numpy()).T @ F[0].numpy())[None]
+        tau = panda.gravity(st.q) + 4.0 * torch.randn(1, 7, generator=g, dtype=torch.float64) - 15.0 * st.qd
+        st = plant.step(tau, F)
+        losses = plant.joint_losses()
+        biggest_loss = max(biggest_loss, float(losses.abs().max()))
+        link.sense_torque(tau, losses)
+        motor.sense_torque(tau)
+    assert biggest_loss > 0.1                 # the drive losses are not negligible here
+    assert worst_link < 1e-9
+    assert worst_motor > 0.1                  # ... and a motor-side reading carries them

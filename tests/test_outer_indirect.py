@@ -223,3 +223,27 @@ def test_noise_study_smoke(tmp_path):
     assert max(rows[(0.0, "indirect")]["K_rel_err"]) < 1e-6 and all(rows[(0.0, "indirect")]["converged"])
     table = (out / "noise_study.md").read_text()
     assert "| noise std | episodes | PI | indirect (IV) |" in table
+
+
+@pytest.mark.parametrize("estimator", ["iv", "ls"])
+def test_intercept_absorbs_constant_offsets_exactly(estimator):
+    """y'_k = y_k + c (a sensor bias) satisfies y'_k = A_w z̄' + (I − ΣA_y,j)c: affine with the same slope, so the
+    affine fit recovers scipy's DARE gain to round-off, while the linear fit is biased by the offset."""
+    cfg, model, g, ep = _setup(batch=2)
+    c_glob = torch.tensor([0.3, -0.2, 0.5], dtype=ep.y.dtype)
+    c_ep = torch.randn(ep.y.shape[0], ep.y.shape[1], 1, ep.y.shape[-1], generator=torch.Generator().manual_seed(3),
+                       dtype=ep.y.dtype)
+    K_ref = _scipy_K(model, g)
+    maps = window_maps(model.A, model.B, model.C, cfg.N)
+    for y, good, bad in ((ep.y + c_glob, ("global", "episode"), "none"), (ep.y + c_ep, ("episode",), "global")):
+        for intercept in good:
+            res = solve_indirect(ep.u, y, model.Q, model.R, g, cfg.N, state_dim=model.n, estimator=estimator,
+                                 intercept=intercept)
+            assert bool(res.converged.all())
+            assert _rel(recover_K(res.L, maps)[0], K_ref) <= 1e-6, intercept
+            assert float(res.residual.max()) < 1e-9, intercept
+        res = solve_indirect(ep.u, y, model.Q, model.R, g, cfg.N, state_dim=model.n, estimator=estimator, intercept=bad)
+        # the offset is model error to a fit without that constant: far above round-off, and it biases the gain
+        assert float(res.residual.min()) > 1e-5 and _rel(recover_K(res.L, maps)[0], K_ref) > 1e-3, bad
+    with pytest.raises(ValueError, match="intercept"):
+        solve_indirect(ep.u, ep.y, model.Q, model.R, g, cfg.N, intercept="per_axis")

@@ -26,6 +26,12 @@ __all__ = [
 
 METHODS = ("pi", "vi", "indirect")
 
+#: ``outer.intercept`` (the indirect method's window predictor)
+INTERCEPTS = ("none", "global", "episode")
+
+#: ``outer.exploration``: Sec. 4.2's 1/ω sine series, or a band-limited multisine
+EXPLORATIONS = ("paper", "multisine")
+
 #: collect-phase episodes (one per ``phases.segment``, each with its own s1(0):s2(0) ratio) the outer loop
 #: needs per method. With F1 = F2 the ratio s2/s1 is fixed along a trajectory, so one episode spans one
 #: direction of (s1, s2): the linear window map of ``indirect`` needs two ratios, the quadratic value
@@ -59,6 +65,10 @@ class OuterLoopConfig:
     # indirect: identified window model + its DARE, consistent under the force noise; vi / pi: Bellman
     # regression, biased by noise (on simulated data PI's exact-fit step also amplifies model error)
     method: str = "indirect"
+    # indirect only: a constant the window predictor may carry, y_k = A_w z̄ + c (docs/outer_loop.md, "Learning
+    # through the force estimate"): "none"; "global" — one c per axis over all episodes, which absorbs a constant
+    # force bias (a force estimate's offset) instead of letting it bias A_w; "episode" — one c per episode
+    intercept: str = "none"
     tol: float = 1e-3  # stop when ‖P̄^{j+1} − P̄^j‖ < tol (vi / pi)
     max_iter: int = 3000  # iterations before giving up (vi / pi)
     # fit on the estimated consistent-window subspace (docs/paper_notes.md §1.10): the window vectors, scaled per
@@ -80,15 +90,30 @@ class OuterLoopConfig:
     # (the environment still enters only through the measured force F); "measured" — the TCP from
     # the joint encoders, which adds the inner loop's tracking transients to the model error
     output: str = "reference"
-    explore_scale: float = 1.0  # N: e_k = Σ_{ω=1}^{10} (scale/ω) sin(kω), k the outer sample index
+    # the exploration e_k added to u_k in the collect phase (docs/outer_loop.md, "Exploration"):
+    # "paper" — Sec. 4.2's e_k = Σ_{ω=1}^{10} (scale/ω) sin(kω), k the outer sample index: ω = 1..10 rad per
+    # sample puts nearly all of it at 11-48 Hz (at h = 10 ms), where the inner loop, the command path and a
+    # force estimate no longer act like the 4-state model; "multisine" — explore_components sines, log-spaced
+    # over explore_band_hz, Schroeder phases (low crest factor), rms = explore_scale
+    exploration: str = "paper"
+    explore_scale: float = 1.0  # N: paper: the amplitude scale of the 1/ω series; multisine: its rms
+    explore_band_hz: list[float] = dataclasses.field(default_factory=lambda: [0.3, 6.0])  # Hz, multisine only
+    explore_components: int = 10  # multisine only
     s1_scale: float = 0.1  # s1(0) ~ U(±s1_scale) per axis and segment (x_d = G1 s1, m)
     s2_scale: float = 0.05  # s2(0) ~ U(±s2_scale) (x_e = G2 s2, m)
 
     def ignored_keys(self) -> list[tuple[str, tuple[str, ...], str]]:
-        """``gamma`` is unused while ``discount_rate`` is set (:func:`torch_hri.outer.config.resolved_gamma`)."""
+        """``gamma`` is unused while ``discount_rate`` is set (:func:`torch_hri.outer.config.resolved_gamma`);
+        the band and the number of components only shape the multisine."""
+        out = []
+        if self.method != "indirect":
+            out.append(("intercept", ("method",), "the method is not indirect"))
         if self.discount_rate is not None:
-            return [("gamma", ("discount_rate",), "discount_rate is set (γ = exp(−β h))")]
-        return []
+            out.append(("gamma", ("discount_rate",), "discount_rate is set (γ = exp(−β h))"))
+        if self.exploration != "multisine":
+            out += [(k, ("exploration",), "exploration is not multisine")
+                    for k in ("explore_band_hz", "explore_components")]
+        return out
 
 
 @dataclasses.dataclass
@@ -309,6 +334,8 @@ def validate_config(cfg: HRIDemoConfig, dt: float = 1e-3) -> None:
                         f"above the {MEMORY_LIMIT_BYTES / 2**30:.3g} GiB limit; lower it")
     if o.method not in METHODS:
         _bad("outer.method", f"must be one of {list(METHODS)}, got {o.method!r}")
+    if o.intercept not in INTERCEPTS:
+        _bad("outer.intercept", f"must be one of {list(INTERCEPTS)}, got {o.intercept!r}")
     if o.output not in ("reference", "measured"):
         _bad("outer.output", f"must be 'reference' or 'measured', got {o.output!r}")
     if o.norm not in ("fro", "max", "spectral"):
@@ -324,6 +351,17 @@ def validate_config(cfg: HRIDemoConfig, dt: float = 1e-3) -> None:
         v = getattr(o, key)
         if not (math.isfinite(v) and v >= 0):
             _bad(f"outer.{key}", f"must be finite and >= 0, got {v}")
+    if o.exploration not in EXPLORATIONS:
+        _bad("outer.exploration", f"must be one of {list(EXPLORATIONS)}, got {o.exploration!r}")
+    if o.exploration == "multisine":
+        band = o.explore_band_hz
+        nyq = 0.5 / o.h
+        if not (isinstance(band, list) and len(band) == 2 and all(math.isfinite(b) for b in band)
+                and 0 < band[0] <= band[1] < nyq):
+            _bad("outer.explore_band_hz", f"expected [low, high] Hz with 0 < low <= high < {nyq:g} (the outer "
+                                          f"loop's Nyquist frequency), got {band}")
+        if not (isinstance(o.explore_components, int) and 1 <= o.explore_components <= 1000):
+            _bad("outer.explore_components", f"expected an integer in [1, 1000], got {o.explore_components!r}")
     if not (o.F1 < 0 and o.F2 < 0):
         _bad("outer.F1", f"the exosystems must be stable (F1, F2 < 0), got F1 = {o.F1}, F2 = {o.F2}")
     for sec, keys in (("admittance", ("mass", "damping")), ("environment", ("M_e", "C_e", "G_e"))):

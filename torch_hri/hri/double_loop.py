@@ -210,8 +210,8 @@ class DoubleLoop:
                     force_error.add(F_meas - F_true)
                 if k % sch.n_hold == 0:  # outer sample: y_k, then u_k held for h (zero-order hold)
                     y = torch.stack([xd_r, x_r, s[..., 0]] if o.output == "reference" else [xd_m, x_m, s[..., 0]], -1)
-                    e = scen.exploration(k_outer) if phase == 0 else 0.0
-                    u = adm.outer_step(y, torch.full((1, 3), e, dtype=torch.float64))
+                    e = scen.exploration(k_outer) if phase == 0 else torch.zeros(3, dtype=torch.float64)
+                    u = adm.outer_step(y, e[None])
                     for name, v in (("u", u[0]), ("y", y[0]), ("s", s[0].clone()), ("phase", phase),
                                     ("cost", (y[0] @ Qm * y[0]).sum(-1) + o.R * u[0] ** 2)):
                         outer[name].append(v)  # s: the true exosystem states, for checks only
@@ -249,9 +249,9 @@ class DoubleLoop:
                         command_log[name].append(v)
                 else:
                     tau_plant = tau
-                if self.force_estimate is not None:  # force hook: the joint-torque sensors read what the joints get
-                    self.force_estimate.sense_torque(tau_plant)
                 st = plant.step(tau_plant, F_true)
+                if self.force_estimate is not None:  # force hook: the link-side torque sensors read what the links got
+                    self.force_estimate.sense_torque(tau_plant, plant.joint_losses())
                 self.controller.adapt(diag, dt)
                 s = scen.advance(s)
         if self.learned is None and replay is None:  # no learn/apply phase configured: learn on what was collected
@@ -264,8 +264,8 @@ class DoubleLoop:
         metrics["force_sensor"] = {"source": cfg.sensing.force_source if cfg.sensing.enabled else "wrist_ft",
                                    **force_error.summary()}
         n_explore = sum(1 for p in outer["phase"] if p == 0)  # the collect phase's outer samples, k = 0, 1, ...
-        e_rms = math.sqrt(sum(scen.exploration(j) ** 2 for j in range(n_explore)) / n_explore) if n_explore else None
-        metrics["exploration_rms_N"] = None if e_rms is None else [e_rms] * 3  # the same e_k on every axis
+        metrics["exploration_rms_N"] = (None if not n_explore else  # per axis over the collect phase's samples
+                                        torch.stack([scen.exploration(j) for j in range(n_explore)]).pow(2).mean(0).sqrt().tolist())
         if self.command is not None:  # the command stream the robot's interface receives, judged per step
             log = SimpleNamespace(**{k: torch.stack(v) for k, v in command_log.items()})
             metrics["command"] = command_metrics(log, dt, self.command_limits)

@@ -9,6 +9,7 @@ the honest flags: each axis is assessed against it (``result.reliable``, ``resul
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from typing import Callable
 
@@ -24,7 +25,7 @@ from ..outer.windows import theta_matrix, window_maps
 from .admittance import AXES
 from .config import HRIDemoConfig, resolved_gamma
 
-__all__ = ["LearnedLaw", "learn_interaction_law", "true_outer_model"]
+__all__ = ["LearnedLaw", "claimed_force_noise", "learn_interaction_law", "true_outer_model"]
 
 
 @dataclasses.dataclass
@@ -75,6 +76,17 @@ def true_outer_model(cfg: HRIDemoConfig, dtype=torch.float64) -> DiscreteModel:
     return DiscreteModel(Ad, Bd, C, Q, R, o.h)
 
 
+def claimed_force_noise(cfg: HRIDemoConfig) -> float:
+    """The force noise the data claim, for the honest flags: a wrist sensor's ``human.noise_std`` (plus the
+    sensing section's ``f_noise_std`` with sensing on); the joint-torque estimate is never noise-free and its
+    error (bias, model mismatch, noise) has no size the learner knows: inf."""
+    s = cfg.sensing
+    if s.enabled and s.force_source == "joint_torque_estimate":
+        return math.inf
+    f = s.f_noise_std if s.enabled else 0.0
+    return cfg.human.noise_std + (max(f) if isinstance(f, (list, tuple)) else float(f))
+
+
 def learn_interaction_law(u: torch.Tensor, y: torch.Tensor, cfg: HRIDemoConfig,
                           callback: Callable[[int, dict], None] | None = None) -> LearnedLaw:
     """Batched OPFB over the 3 axes from measured windows: u (3, E, T, 1), y (3, E, T, 3).
@@ -92,7 +104,7 @@ def learn_interaction_law(u: torch.Tensor, y: torch.Tensor, cfg: HRIDemoConfig,
     Rm = torch.full((3, 1, 1), o.R, dtype=dt_)
     gv = torch.full((3,), g, dtype=dt_)
     if o.method == "indirect":  # identify the window model, then its DARE (torch_hri.outer.indirect)
-        res = solve_indirect(u, y, Qm, Rm, gv, o.N, state_dim=4)
+        res = solve_indirect(u, y, Qm, Rm, gv, o.N, state_dim=4, intercept=o.intercept)
         n_windows = u.shape[1] * (u.shape[2] - o.N)
         if callback is not None:
             callback(0, {"Pbar": res.Pbar, "dP": torch.zeros(3, dtype=dt_), "residual": res.residual, "rank": res.rank})

@@ -59,10 +59,27 @@ class DemoScenario:
         th = math.pi * (j + 0.5) / n + math.pi * torch.arange(3, dtype=torch.float64) / (3 * n)
         return (torch.stack([torch.cos(th), torch.sin(th)], -1) * sc)[None]
 
-    def exploration(self, k: int) -> float:
-        """The paper's exploration e_k = Σ_{ω=1}^{10} (scale/ω) sin(k ω) at outer sample k [N]."""
+    def exploration(self, k: int) -> torch.Tensor:
+        """The exploration e_k (3,) per axis x, y, z at outer sample k [N] (``outer.exploration``).
+
+        ``paper``: e_k = Σ_{ω=1}^{10} (scale/ω) sin(k ω) (Sec. 4.2), the same on every axis. ``multisine``:
+        3n frequencies (n = ``explore_components``) log-spaced over ``explore_band_hz``,
+        f_i = f_lo (f_hi/f_lo)^{i/(3n−1)}, dealt out in turn (axis a gets i = a, a + 3, …), so the three axes'
+        inputs share no frequency and are uncorrelated over a long record: an error of the force estimate that
+        one axis's motion causes on another (a joint-space error seen through the Jacobian) is then not
+        correlated with that axis's own input. Per axis e_k = c Σ_j sin(2π f_j k h − π j(j−1)/n) (Schroeder's
+        phases keep the peak near the rms), c = scale·√(2/n): the rms over a long record is ``explore_scale``."""
+        o = self.cfg.outer
+        if o.exploration == "multisine":
+            n = o.explore_components
+            lo, hi = o.explore_band_hz
+            i = torch.arange(3 * n, dtype=torch.float64).reshape(n, 3).T           # (3, n): axis a gets a, a+3, …
+            f = lo * (hi / lo) ** (i / max(3 * n - 1, 1))
+            j = torch.arange(1, n + 1, dtype=torch.float64)
+            c = o.explore_scale * math.sqrt(2.0 / n)
+            return (c * torch.sin(2 * math.pi * f * (k * o.h) - math.pi * j * (j - 1) / n)).sum(-1)
         w = torch.arange(1, 11, dtype=torch.float64)
-        return float((self.cfg.outer.explore_scale / w * torch.sin(k * w)).sum())
+        return (o.explore_scale / w * torch.sin(k * w)).sum().expand(3).clone()
 
     def advance(self, s: torch.Tensor) -> torch.Tensor:
         """The exosystem state one inner step later (exact for the linear ṡ = F s)."""

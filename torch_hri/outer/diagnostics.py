@@ -158,7 +158,8 @@ def assess_bellman(rank: int, data_rank: int, residual: float, gain: torch.Tenso
         w.append(f"{prefix}the Bellman residual is not finite")
         reasons.append("residual")
     if noise_std > 0:
-        w.append(f"{prefix}measurements carry noise (std {noise_std:g}): quadratic Bellman regression is biased "
+        size = f"std {noise_std:g}" if math.isfinite(noise_std) else "of unknown size"
+        w.append(f"{prefix}measurements carry noise ({size}): quadratic Bellman regression is biased "
                  f"under noise; compare K_learned with K_model before use")
         reasons.append("noise_bias")
     if finite:

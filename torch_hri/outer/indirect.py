@@ -47,10 +47,13 @@ import torch
 from .bellman import OPFBResult, RankError, _check_io
 from .riccati import check_cost_weights, solve_discounted_dare
 
-__all__ = ["ESTIMATORS", "REL_STD_ERR_LIMIT", "STABILISABILITY_TOL", "Identification", "IndirectResult", "identify_window_model",
+__all__ = ["ESTIMATORS", "INTERCEPTS", "REL_STD_ERR_LIMIT", "STABILISABILITY_TOL", "Identification", "IndirectResult", "identify_window_model",
            "window_model", "window_cost", "solve_indirect", "indirect_warnings", "recovered_gain_std_err"]
 
 ESTIMATORS = ("iv", "ls")
+
+#: the constant the predictor may carry: none, one per problem ("global") or one per episode ("episode")
+INTERCEPTS = ("none", "global", "episode")
 
 #: relative standard error (of the identified map or of the gain's action) above which a result is flagged
 REL_STD_ERR_LIMIT = 0.1
@@ -165,7 +168,8 @@ def _embed(X: torch.Tensor, m: int, p: int, Ni: int, N: int, dim: int) -> torch.
 
 def identify_window_model(u: torch.Tensor, y: torch.Tensor, N: int, *, estimator: Literal["iv", "ls"] = "iv",
                           state_dim: int = 4, id_window: int | None = None, instrument_lags: int | None = None,
-                          rtol: float | None = None, problem_chunk: int = 8) -> Identification:
+                          rtol: float | None = None, problem_chunk: int = 8,
+                          intercept: str = "none") -> Identification:
     """Fit y_k = A_w z̄_{k−1,k−N} for B problems (module docstring) and the window model it defines.
 
     Args:
@@ -181,6 +185,11 @@ def identify_window_model(u: torch.Tensor, y: torch.Tensor, N: int, *, estimator
         instrument_lags: M ≥ N_i, how far back the instruments reach (default 4N).
         rtol: relative singular-value cutoff for the numerical ranks (default eps·max(K, l)).
         problem_chunk: problems processed at once (memory ∝ chunk × E·T × (m+p)M).
+        intercept: ``"none"``; ``"global"``: y_k = A_w z̄ + c with one constant c (p,) per problem, e.g. a
+            constant bias of a measured input the data do not show; ``"episode"``: one c per episode. The constant
+            is partialled out of the outputs, the regressors and the instruments alike (Frisch–Waugh; for 2SLS an
+            exogenous constant in both the regressors and the instruments), so A_w is the slope of the affine
+            fit; the residuals and standard errors are those of the centred data.
 
     Raises:
         RankError: if the regression has numerical rank below r (too little excitation, e.g. a single
@@ -189,6 +198,8 @@ def identify_window_model(u: torch.Tensor, y: torch.Tensor, N: int, *, estimator
     """
     if estimator not in ESTIMATORS:
         raise ValueError(f"estimator must be one of {list(ESTIMATORS)}, got {estimator!r}")
+    if intercept not in INTERCEPTS:
+        raise ValueError(f"intercept must be one of {list(INTERCEPTS)}, got {intercept!r}")
     _check_io(u, y, N)
     Bn, E, T, m = u.shape
     p = y.shape[-1]
@@ -219,12 +230,19 @@ def identify_window_model(u: torch.Tensor, y: torch.Tensor, N: int, *, estimator
         b1 = min(Bn, b0 + problem_chunk)
         Z = _windows(u[b0:b1], y[b0:b1], Ni, start, 0)                      # (b, E, Ke, li): z̄_{k−1,k−N_i}
         Y = y[b0:b1, :, start:]                                              # (b, E, Ke, p)
+        if estimator == "iv":
+            Wr = _windows(u[b0:b1], y[b0:b1], M, start, Ni)                  # samples k−N_i−1 .. k−N_i−M
+        if intercept != "none":  # partial the constant out of every variable (Frisch–Waugh; exact for 2SLS too)
+            dims = (2,) if intercept == "episode" else (1, 2)
+            Z, Y = Z - Z.mean(dims, keepdim=True), Y - Y.mean(dims, keepdim=True)
+            if estimator == "iv":
+                Wr = Wr - Wr.mean(dims, keepdim=True)
         sc = Z.pow(2).mean((1, 2)).sqrt()
         sc = sc.clamp_min(sc.amax(-1, keepdim=True) * eps)                   # a silent channel stays finite
         Zs = Z / sc[:, None, None]
         Zf, Yf = Zs.flatten(1, 2), Y.flatten(1, 2)
         if estimator == "iv":
-            Wf = _windows(u[b0:b1], y[b0:b1], M, start, Ni).flatten(1, 2)    # samples k−N_i−1 .. k−N_i−M
+            Wf = Wr.flatten(1, 2)
             Uw, sw, _ = torch.linalg.svd(Wf, full_matrices=False)            # orthonormal instruments (two-stage LS)
             Ws = Uw * (sw > sw[:, :1] * cut)[:, None, :]                     # drop directions the data do not hold
             del Uw, Wf
@@ -306,13 +324,15 @@ def _dare(F, G, Qw, R, g):
 
 def solve_indirect(u: torch.Tensor, y: torch.Tensor, Q: torch.Tensor, R: torch.Tensor, gamma, N: int, *,
                    estimator: Literal["iv", "ls"] = "iv", state_dim: int = 4, id_window: int | None = None,
-                   instrument_lags: int | None = None, rtol: float | None = None, std_err: bool = True) -> IndirectResult:
+                   instrument_lags: int | None = None, rtol: float | None = None, std_err: bool = True,
+                   intercept: str = "none") -> IndirectResult:
     """Indirect OPFB for B problems: identify the window model, solve its discounted DARE (module docstring).
 
     Args:
         u: (B, E, T, m), y: (B, E, T, p): the behaviour episodes (as for :func:`form_sums`).
         Q: (B, p, p) output weight, R: (B, m, m) input weight, gamma: scalar or (B,) in (0, 1]; N: window length.
-        estimator, state_dim, id_window, instrument_lags, rtol: see :func:`identify_window_model`.
+        estimator, state_dim, id_window, instrument_lags, rtol, intercept: see :func:`identify_window_model`
+            (the constant of an affine predictor does not enter the DARE: it shifts the equilibrium, not the gain).
         std_err: propagate the parameter covariance to the gain (delta method through the DARE).
 
     Returns:
@@ -329,7 +349,7 @@ def solve_indirect(u: torch.Tensor, y: torch.Tensor, Q: torch.Tensor, R: torch.T
                 raise ValueError(f"{name}: expected a tensor of shape {shp}, got {tuple(getattr(t, 'shape', ()))}")
         check_cost_weights(Q, R, q_name="Q")
     ident = identify_window_model(u, y, N, estimator=estimator, state_dim=state_dim, id_window=id_window,
-                                  instrument_lags=instrument_lags, rtol=rtol)
+                                  instrument_lags=instrument_lags, rtol=rtol, intercept=intercept)
     Bn, m, p = u.shape[0], u.shape[-1], y.shape[-1]
     dt, dev = u.dtype, u.device
     dw = (m + p) * N - m

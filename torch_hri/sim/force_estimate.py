@@ -3,7 +3,7 @@ sensors and its own rigid-body model (libfranka's ``tau_ext_hat_filtered`` / ``O
 
 The plant obeys (MuJoCo, joint damping D, Coulomb friction and link masses the controller does not know)::
 
-    M(q) q̈ + C(q, q̇) q̇ + G(q) + D q̇ = τ_J + Jᵀ(q) F_ext          τ_J: the torque the joints receive
+    M(q) q̈ + C(q, q̇) q̇ + G(q) + D q̇ = τ_J + Jᵀ(q) F_ext          τ_J: the torque the links receive
 
 Per 1 ms sample k, :class:`JointTorqueForceEstimate` does what the robot does, with the controller's
 *nominal* model (M̂, b̂ = Ĉq̇ + Ĝ, D̂ from :class:`~torch_hri.robots.panda.Panda`; nothing new is modelled):
@@ -11,6 +11,12 @@ Per 1 ms sample k, :class:`JointTorqueForceEstimate` does what the robot does, w
 1. **Torque sensors** (:meth:`JointTorqueForceEstimate.sense_torque`, once the applied torque is known)::
 
        τ_J,m = Δ_τ · round((τ_J + o + σ_τ n) / Δ_τ)      n ~ N(0, 1) per joint, o a constant offset
+
+   The sensors are link-side, after the drive (libfranka documents ``tau_J`` as the "measured link-side joint
+   torque sensor signals"): τ_J = τ_motor + losses, where ``losses`` is what the plant's unmodelled drive
+   friction and extra damping took (:meth:`~torch_hri.sim.mujoco_plant.MujocoPlant.joint_losses`), so those
+   never reach the estimate, as on the robot; the nominal joint damping and rotor inertia (armature) stay in
+   the nominal model on both sides and cancel.
 
    n from the counter-based generator of :mod:`torch_hri.prng` (stream :data:`STREAM_TORQUE_SENSOR` of the
    seed; at torque sample k the normals of counters k·n … k·n + n − 1), Δ_τ = 0: no quantisation.
@@ -124,11 +130,17 @@ class JointTorqueForceEstimate:
         self.r: Optional[Tensor] = None  # (B, n) observer residual ≈ Jᵀ F_ext
         self.F: Optional[Tensor] = None  # (B, 3) filtered estimate
 
-    def sense_torque(self, tau_applied: Tensor) -> Tensor:
-        """τ_J,m (B, n) of the torque the plant applies this sample (step 1); kept for the next call."""
+    def sense_torque(self, tau_applied: Tensor, losses: Optional[Tensor] = None) -> Tensor:
+        """τ_J,m (B, n) of the torque the plant applies this sample (step 1); kept for the next call.
+
+        ``losses``: (B, n) the torque the drive's unmodelled friction and damping took this sample
+        (:meth:`~torch_hri.sim.mujoco_plant.MujocoPlant.joint_losses`), or None (0). The sensors are link-side,
+        after the drive: they read the clipped motor torque plus these losses."""
         tau = tau_applied.to(self.dtype)
         if self.torque_limit is not None:
             tau = torch.maximum(torch.minimum(tau, self.torque_limit), -self.torque_limit)
+        if losses is not None:
+            tau = tau + losses.to(self.dtype)
         z = counter_normal(self.key, self.count * tau.numel() + torch.arange(tau.numel(), dtype=torch.int64))
         x = tau + self.offset + self.sigma * z.reshape(tau.shape).to(self.dtype)
         safe = torch.where(self.resolution > 0, self.resolution, torch.ones_like(self.resolution))

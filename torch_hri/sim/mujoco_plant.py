@@ -59,6 +59,7 @@ class PlantState:
 _S = mujoco.mjtState
 _STATE_SPEC = int(_S.mjSTATE_TIME | _S.mjSTATE_QPOS | _S.mjSTATE_QVEL | _S.mjSTATE_ACT)
 _CTRL_SPEC = int(_S.mjSTATE_CTRL | _S.mjSTATE_XFRC_APPLIED)
+_FRICTION_DOF = int(mujoco.mjtConstraint.mjCNSTR_FRICTION_DOF)
 
 
 class MujocoPlant:
@@ -238,6 +239,21 @@ class MujocoPlant:
         self._check_open("state")
         return PlantState(self.t, self.q, self.qd, self._last_tau, self._last_sat)
 
+    def joint_losses(self) -> torch.Tensor:
+        """(B, n) [N·m] the torque the joints' perturbation-only losses took in the last :meth:`step`: the
+        friction-loss force MuJoCo applied to each arm dof (its constraint force) minus the added damping
+        ``extra_damping ⊙ q̇`` at the new velocity (damping is implicit in ``implicitfast``). A link-side joint-torque
+        sensor, which sits after the drive's friction (libfranka's ``tau_J`` is the "measured link-side joint
+        torque"), reads τ_applied + joint_losses(); zeros after a reset. Raises RuntimeError on the batched
+        ``mujoco.rollout`` path, whose per-thread data do not keep each robot's constraint forces."""
+        self._check_open("joint_losses")
+        if self._use_rollout:
+            raise RuntimeError("MujocoPlant.joint_losses: not available on the batched rollout path "
+                               f"(batch_size {self.batch_size} >= parallel_threshold); use a smaller batch")
+        n = self.n_dof
+        damp = np.stack([p.extra_damping for p in self.perturbations]) * self._state[:, 1 + n: 1 + 2 * n]
+        return torch.as_tensor(self._friction - damp, dtype=self.dtype, device=self.device)
+
     def reset(self, q0: torch.Tensor | None = None, qd0: torch.Tensor | None = None) -> PlantState:
         """Reset all robots to ``q0, qd0: (B, n) or (n,)`` (default: the ``home`` keyframe, at rest), t = 0."""
         self._check_open("reset")
@@ -257,6 +273,7 @@ class MujocoPlant:
             mujoco.mj_forward(self.models[b], d)
             mujoco.mj_getState(self.models[b], d, self._state[b], _STATE_SPEC)
         self._last_tau = torch.zeros(B, n, dtype=self.dtype, device=self.device)
+        self._friction = np.zeros((B, n))
         self._last_sat = torch.zeros(B, n, dtype=torch.bool, device=self.device)
         return self.state()
 
@@ -400,6 +417,12 @@ class MujocoPlant:
             if _has_warning(d):
                 self._warned.append(b)
             mujoco.mj_getState(m, d, new[b], _STATE_SPEC)
+            # the dofs' friction-loss forces of this step (rows of the constraint solve; joint-limit and
+            # contact rows are not losses of the drive): joint_losses() reports them
+            fr = np.zeros(self.n_dof)
+            rows = np.nonzero((d.efc_type[:d.nefc] == _FRICTION_DOF) & (d.efc_id[:d.nefc] < self.n_dof))[0]
+            np.add.at(fr, d.efc_id[rows], d.efc_force[rows])
+            self._friction[b] = fr
         return new
 
     def _check(self, new: np.ndarray) -> None:
