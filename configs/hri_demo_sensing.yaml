@@ -1,17 +1,20 @@
 # python -m eval.hri_demo --config configs/hri_demo_sensing.yaml --out DIR: the demo of configs/hri_demo.yaml
-# with realistic sensing and libfranka's command path on, and the inner gains derived from the model.
+# (sensing and libfranka's command path on) with a wrist force/torque sensor instead of the Panda's joint-torque
+# estimate: the exact contact + human force plus human.noise_std of white noise.
 # Every key is a field of torch_hri.hri.double_loop.HRIDemoConfig; override with --set key=value.
 seed: 0
 phases:            # Fig. 16: collect | learn | apply, in seconds (multiples of `segment`)
-  collect: 10.0
+  collect: 30.0    # the longest a person is asked to be shaken (at most 30 s)
   learn: 6.0
   apply: 14.0
   segment: 2.0     # one episode: new human target s1(0) and environment position s2(0)
+  replay: 6.0      # s of held-out episodes replayed after the run under the initial, learned and optimal laws (docs/hri_demo.md)
 outer:             # per Cartesian axis, batched over x, y, z
   h: 0.01          # outer sample time (Sec. 5: 10 ms); u is held over 10 inner steps
   N: 4
   discount_rate: 0.5   # beta [1/s], gamma = exp(-beta h) = 0.995 (docs/paper_notes.md §1.9); null: give outer.gamma, the per-sample discount
   method: indirect     # identify the window model by IV, then its DARE (robust to the sensor noise; vi, pi: Bellman regression)
+  intercept: global    # y_k = A_w z + c (docs/outer_loop.md)
   tol: 1.0e-3
   max_iter: 3000
   norm: fro
@@ -25,7 +28,10 @@ outer:             # per Cartesian axis, batched over x, y, z
   F2: -1.0
   G2: 1.0
   output: reference    # y = [xdot_r, x_r, s1] (admittance state) or `measured` (TCP from the encoders)
-  explore_scale: 1.0   # N, e_k = sum_{w=1..10} (scale/w) sin(k w)
+  exploration: multisine      # per-axis sines in the band where the 4-state model holds (`paper`: Sec. 4.2's 11-48 Hz series)
+  explore_band_hz: [0.2, 3.0]
+  explore_components: 10
+  explore_scale: 1.8   # N rms per axis (a person feels it: at most 2 N)
   s1_scale: 0.1
   s2_scale: 0.05
 admittance:        # eq. 5: M_d xdd_r + C_d xd_r + u = F
@@ -48,7 +54,7 @@ inner:             # ABLF + per-joint RBFNN (eq. 46), eq. 39 bounds inside the j
   eps: 1.0e-3
   nn_variance: 1.5
   nn_gamma: 200.0
-  nn_sigma: 0.02
+  nn_sigma: 0.1        # e-modification leakage; 0.02 lets the weights drift until the null space goes unstable in a 30 s collect
   nn_leakage: e
   nn_scale: [0.3, 0.5, 0.5, 3.0]
   feedforward: nominal   # adds M̂(q) q̈_r from the nominal model (as libfranka exposes it; not eq. 46; `none` = pure eq. 46; see docs/hri_demo.md)
@@ -72,9 +78,9 @@ sensing:           # the controller's sensors and command path (docs/sensing.md)
   dq_source: measured      # the robot's velocity estimate + noise (or `difference`)
   dq_noise_std: 1.0e-3     # rad/s
   dq_cutoff_hz: null
-  f_noise_std: 0.0         # N; the demo's force-sensor noise is human.noise_std
-  force_source: wrist_ft   # or joint_torque_estimate: the Panda's own estimate from its joint-torque sensors
-                           # (docs/sensing.md; its keys tau_noise_std ... are ignored, so not given, with wrist_ft)
+  f_noise_std: 0.0         # N; the wrist sensor's noise is human.noise_std
+  force_source: wrist_ft   # configs/hri_demo.yaml: joint_torque_estimate (its torque-sensor keys are not given here:
+                           # wrist_ft ignores them)
   command_delay: true      # the torque of sample k acts from k+1
   rate_limiter: true       # libfranka limitRate, 1000 N m/s
   max_torque_rate: 1000.0

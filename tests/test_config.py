@@ -115,7 +115,7 @@ def test_a_key_the_config_ignores_is_an_error(tmp_path):
 
     demo, sensing = config_path("hri_demo.yaml"), config_path("hri_demo_sensing.yaml")
     with pytest.raises(ConfigError, match=r"'sensing.q_noise_std' is ignored: sensing.enabled is false.*sensing.enabled"):
-        load_config(HRIDemoConfig, demo, ["sensing.q_noise_std=1e-4"], reject_ignored=True)
+        load_config(HRIDemoConfig, demo, ["sensing.enabled=false", "sensing.q_noise_std=1e-4"], reject_ignored=True)
     off = load_config(HRIDemoConfig, sensing, ["sensing.enabled=false"], reject_ignored=True)  # on purpose
     assert off.sensing.enabled is False and off.sensing.q_noise_std == 5e-6
     with pytest.raises(ConfigError, match=r"'sensing.dq_noise_std' is ignored: sensing.dq_source is 'difference'"):
@@ -138,8 +138,11 @@ def test_a_key_the_config_ignores_is_an_error(tmp_path):
     (tmp_path / "config.yaml").write_text(yaml.safe_dump(to_dict(load_config(HRIDemoConfig, demo))))
     rerun = load_config(HRIDemoConfig, tmp_path / "config.yaml", reject_ignored=True)
     assert rerun == load_config(HRIDemoConfig, demo)
-    with pytest.raises(ConfigError, match=r"'sensing.seed' is ignored"):
-        load_config(HRIDemoConfig, tmp_path / "config.yaml", ["sensing.seed=3"], reject_ignored=True)
+    with pytest.raises(ConfigError, match=r"'human.noise_std' is ignored"):  # the default's joint-torque estimate
+        load_config(HRIDemoConfig, tmp_path / "config.yaml", ["human.noise_std=0.3"], reject_ignored=True)
+    with pytest.raises(ConfigError, match=r"'outer.explore_band_hz' is ignored: exploration is not multisine"):
+        load_config(HRIDemoConfig, demo, ["outer.exploration=paper", "outer.explore_band_hz=[0.1,1.0]"], reject_ignored=True)
+    assert load_config(HRIDemoConfig, demo, ["outer.exploration=paper"], reject_ignored=True).outer.exploration == "paper"
     # an older run's config.yaml lacks the keys added since; it is still a record
     old = yaml.safe_load((tmp_path / "config.yaml").read_text())
     del old["phases"]["segment"], old["outer"]["explore_scale"]
@@ -149,6 +152,7 @@ def test_a_key_the_config_ignores_is_an_error(tmp_path):
 
 SHIPPED_CONFIG_CLASSES = {
     "hri_demo": "torch_hri.hri.config:HRIDemoConfig", "hri_demo_sensing": "torch_hri.hri.config:HRIDemoConfig",
+    "hri_demo_ideal": "torch_hri.hri.config:HRIDemoConfig",
     "hri_demo_ur5e": "torch_hri.hri.config:HRIDemoConfig", "inner_2dof_ours": "torch_hri.inner.config:InnerLoopConfig",
     "inner_2dof_paper": "torch_hri.inner.config:InnerLoopConfig", "opfb_ours": "torch_hri.outer.config:OPFBConfig",
     "opfb_paper": "torch_hri.outer.config:OPFBConfig",

@@ -448,3 +448,220 @@ def test_deployed_double_loop_reset_restarts_the_sensor_and_the_command_path(pan
         dl.reset()
         again = torch.cat([dl(*x) for x in inputs])
     torch.testing.assert_close(again, first, rtol=0, atol=0)
+
+
+# ---------------------------------------------------------------- the joint-torque force estimate inside the module
+
+def _torque_estimate(panda, **kw):
+    """The demo's eager estimate with every part on: noise, steps, offsets, clip, observer and output filter."""
+    from torch_hri.sim.force_estimate import JointTorqueForceEstimate
+
+    args = dict(tau_noise_std=0.05, tau_resolution=0.02, tau_offset=[0.3, -0.2, 0.1, 0.0, 0.5, -0.4, 0.2],
+                observer_gain=150.0, cutoff_hz=30.0, pinv_damping=1e-3, torque_limit=panda.torque_limit, seed=3)
+    args.update(kw)
+    return JointTorqueForceEstimate(panda, 1e-3, **args)
+
+
+class _EstimateStep(torch.nn.Module):
+    """One sample as DoubleLoop.run makes it: the estimate at (q, q̇), then the torque sensors read τ."""
+
+    def __init__(self, est):
+        super().__init__()
+        self.est = est
+
+    def forward(self, q, qd, tau, k):
+        F = self.est(q, qd)
+        self.est.sense_torque(tau, k)
+        return F
+
+
+def _estimate_inputs(panda, steps=300):
+    """Varied (q, q̇, τ, k): a swept posture, velocities with the sensing default's white noise (1e-3 rad/s), torques
+    around gravity with every 37th sample beyond the wrist joints' 12 N·m clip (forces of tens of N: the
+    tolerance is absolute)."""
+    g = torch.Generator().manual_seed(0)
+    ph = torch.arange(7, dtype=D)
+    spike = torch.tensor([0.0] * 4 + [20.0] * 3, dtype=D)
+    out = []
+    for k in range(steps):
+        q = panda.q_home[None] + 0.2 * torch.sin(0.3 * ph + 0.01 * k)
+        qd = 0.5 * torch.cos(0.2 * ph + 0.01 * k)[None] + 1e-3 * torch.randn(1, 7, generator=g, dtype=D)
+        tau = panda.gravity(q) + 5.0 * torch.randn(1, 7, generator=g, dtype=D) + (k % 37 == 36) * spike
+        out.append((q, qd, tau, torch.tensor(k)))
+    return out
+
+
+@pytest.mark.parametrize("variant", ["all_on", "raw"])
+def test_force_estimate_module_equals_the_eager_estimate(panda, pm, variant):
+    """JointTorqueForceEstimateModule.from_estimate gives the F̂ of JointTorqueForceEstimate over 300 samples
+    (eager and TorchScript bitwise, torch.export to 1e-12: its Cholesky solve), drawing the same torque noise
+    from the step index as the eager estimate from its own count; a reset replays the run."""
+    from torch_hri.deploy.force_estimate import JointTorqueForceEstimateModule
+
+    kw = {} if variant == "all_on" else dict(observer_gain=1e3, cutoff_hz=None, pinv_damping=0.0)
+    est = _torque_estimate(panda, **kw)
+    module = JointTorqueForceEstimateModule.from_estimate(est, copy.deepcopy(pm))
+    inputs = _estimate_inputs(panda)
+    ref = []
+    for q, qd, tau, _ in inputs:
+        ref.append(est(q, qd))
+        est.sense_torque(tau)
+    ref = torch.cat(ref)
+    step = _EstimateStep(copy.deepcopy(module))
+    mods = {"eager": step, "script": torch.jit.script(_EstimateStep(copy.deepcopy(module))),
+            "export": torch.export.export(_EstimateStep(copy.deepcopy(module)), inputs[0]).module()}
+    for name, m in mods.items():
+        with torch.no_grad():
+            got = torch.cat([m(*x) for x in inputs])
+        if name == "export":
+            torch.testing.assert_close(got, ref, rtol=0, atol=1e-12, msg=name)
+        else:
+            torch.testing.assert_close(got, ref, rtol=0, atol=0, msg=name)
+    # the module's own count (no k given) draws as the index does
+    own = copy.deepcopy(module)
+    with torch.no_grad():
+        F_own = []
+        for q, qd, tau, _ in inputs[:50]:
+            F_own.append(own(q, qd))
+            own.sense_torque(tau)
+        step.est.reset()
+        again = torch.cat([step(*x) for x in inputs[:50]])
+    torch.testing.assert_close(torch.cat(F_own), ref[:50], rtol=0, atol=0)
+    torch.testing.assert_close(again, ref[:50], rtol=0, atol=0)
+    assert torch.equal(ref[0], torch.zeros(3, dtype=D))  # r starts at 0
+    assert float(ref.abs().max()) > 1.0  # the inputs drive the observer
+
+
+def _sensing_parts(panda, seed=0):
+    """(JointSensor, CommandPath) of the sensing section with the Panda's limits, fresh."""
+    from torch_hri.sim.sensing import SensingSection
+
+    class Limits:
+        torque_limit, velocity_limit = panda.torque_limit, panda.velocity_limit
+
+    return SensingSection(enabled=True, seed=seed, q_noise_std=1e-4).build(7, 3, 1e-3, model=Limits(), dtype=D)
+
+
+def _sensed_loop(cfg, panda, est=None, seed=0):
+    """DeployedDoubleLoop with the sensing section's sensor and command path and, given, the estimate's module."""
+    from torch_hri.deploy.force_estimate import JointTorqueForceEstimateModule
+
+    pm = PandaModule(panda)
+    sensor, path = _sensing_parts(panda, seed)
+    fe = None if est is None else JointTorqueForceEstimateModule.from_estimate(est, pm)
+    return DeployedDoubleLoop(cfg, panda=pm, sensor=sensor, command=path, force_estimate=fe)
+
+
+def _reference_run_sensed(cfg, panda, inputs, est):
+    """The demo's own eager objects with sensing on, stepped in DoubleLoop.run's order (apply-phase rules): the
+    sensor on the true (q, q̇, F), the joint-torque estimate replacing F, outer loop, IK, controller, saturation,
+    the command path, then the estimate's torque sensors on the applied torque, then the adaptation."""
+    o, dt = cfg.outer, 1e-3
+    adm = build_admittance(cfg)
+    ctrl, _, _, _ = build_inner(cfg, panda)
+    ctrl.reset((1,))
+    sat = TorqueSaturation(panda.torque_limit, 7)
+    sensor, command = _sensing_parts(panda)
+    for part in (sensor, command):
+        part.reset([1])
+    est.reset()
+    q0 = panda.q_home[None].clone()
+    p_home, R_home = panda.fk(q0)
+    ik = CartesianReference(panda, cfg.ik, q0, R_home)
+    exo = DeployedDoubleLoop(cfg).exo
+    x_r = torch.zeros(1, 3, dtype=D)
+    xd_r, u = torch.zeros_like(x_r), torch.zeros_like(x_r)
+    n_hold, n_seg = round(o.h / dt), round(cfg.phases.segment / dt)
+    taus, forces = [], []
+    for k, (q, qd, F, _) in enumerate(inputs):
+        if k % n_seg == 0 and k > 0:
+            adm.reset_history()
+        s = exo(torch.tensor(k))
+        q, qd, F = sensor(q, qd, F)
+        F = est(q, qd)
+        forces.append(F)
+        if k % n_hold == 0:
+            if o.output == "reference":
+                y = torch.stack([xd_r, x_r, s[..., 0]], -1)
+            else:
+                p, _, J6 = panda.fk_jacobian(q)
+                y = torch.stack([(J6[..., :3, :] @ qd[..., None])[..., 0], p - p_home, s[..., 0]], -1)
+            u = adm.outer_step(y, torch.zeros(1, 3, dtype=D))
+        x_r_k, xd_r_k = x_r, xd_r
+        x_r, xd_r, xdd_r = adm.admittance.step(x_r, xd_r, F, u, dt)
+        q_r, qd_r, qdd_r = ik.step(p_home + x_r_k, xd_r_k, xdd_r, dt)
+        tau_cmd, diag = ctrl(q, qd, q_r, qd_r, qdd_r, F)
+        tau, _ = sat(tau_cmd)
+        _, tau_plant, _ = command(tau, qd)
+        est.sense_torque(tau_plant)
+        taus.append(tau_plant)
+        ctrl.adapt(diag, dt)
+    return torch.cat(taus), torch.cat(forces)
+
+
+@pytest.mark.parametrize("output", ["reference", "measured"])
+def test_deployed_double_loop_carries_the_joint_torque_force_estimate(panda, output):
+    """Sensor + command path + joint-torque estimate inside the deployed step: eager == scripted (bitwise) ==
+    torch.export (round-off) == the demo's eager components stepped in DoubleLoop.run's order, over 120 steps
+    (outer samples every 10, a new episode at 100); the estimate reaches the torque, and reset() replays it."""
+    cfg = _small_cfg(output=output)
+    inputs = _loop_inputs(panda, 120)
+    ref, F_hat = _reference_run_sensed(cfg, panda, inputs, _torque_estimate(panda))
+    dl = _sensed_loop(cfg, panda, _torque_estimate(panda))
+    mods = {"eager": copy.deepcopy(dl), "script": torch.jit.script(copy.deepcopy(dl))}
+    if output == "reference":  # one export keeps the file fast (the traced code is the same for both)
+        mods["export"] = torch.export.export(copy.deepcopy(dl), inputs[0]).module()
+    for name, m in mods.items():
+        with torch.no_grad():
+            got = torch.cat([m(*x) for x in inputs])
+        torch.testing.assert_close(got, ref, rtol=0, atol=0 if name == "script" else 1e-10, msg=f"{output}/{name}")
+    with torch.no_grad():
+        again = mods["eager"]
+        again.reset()
+        torch.testing.assert_close(torch.cat([again(*x) for x in inputs]), ref, rtol=0, atol=1e-10)
+        wrist = torch.cat([_sensed_loop(cfg, panda)(*x) for x in inputs])
+    assert float(F_hat.abs().max()) > 1.0  # a real force reading ...
+    assert float((wrist - ref).abs().max()) > 1e-3  # ... that the loop acts on instead of the input F
+
+
+def test_deployed_double_loop_ignores_the_force_input_with_the_estimate(panda):
+    """With the estimate on, the input F does not change τ (eager and scripted, bitwise); without it, it does."""
+    cfg = _small_cfg()
+    inputs = _loop_inputs(panda, 60)
+    g = torch.Generator().manual_seed(5)
+    other = [(q, qd, 50.0 * torch.randn(1, 3, generator=g, dtype=D), t) for q, qd, _, t in inputs]
+    dl = _sensed_loop(cfg, panda, _torque_estimate(panda))
+    plain = _sensed_loop(cfg, panda)
+    with torch.no_grad():
+        for make in (copy.deepcopy, lambda m: torch.jit.script(copy.deepcopy(m))):
+            a, b = make(dl), make(dl)
+            torch.testing.assert_close(torch.cat([b(*x) for x in other]), torch.cat([a(*x) for x in inputs]),
+                                       rtol=0, atol=0)
+        c, d = copy.deepcopy(plain), copy.deepcopy(plain)
+        diff = torch.cat([c(*x) for x in inputs]) - torch.cat([d(*x) for x in other])
+    assert float(diff.abs().max()) > 1e-3  # the wrist reading does drive the loop without the estimate
+
+
+def test_build_modules_puts_the_force_estimate_inside_and_says_so():
+    """build_modules: sensing.force_source = joint_torque_estimate puts the demo's estimate (build_force_estimate
+    on the same Panda and plant) inside the controller; wrist_ft leaves it out; the metadata wording follows."""
+    from torch_hri.deploy.force_estimate import JointTorqueForceEstimateModule
+    from torch_hri.sim.force_estimate import build_force_estimate
+
+    cfg = _small_cfg()
+    cfg.sensing.enabled = True
+    _, ctrl, _, _, _, _ = export_cli.build_modules(cfg)
+    assert ctrl.force_estimate is None and not export_cli._force_estimated(cfg)
+    cfg.sensing.force_source = "joint_torque_estimate"
+    cfg2, ctrl, _, _, _, _ = export_cli.build_modules(cfg)
+    fe = ctrl.force_estimate
+    assert isinstance(fe, JointTorqueForceEstimateModule) and export_cli._force_estimated(cfg2)
+    assert fe.panda is ctrl.panda  # the controller's nominal model
+    from torch_hri.sim.mujoco_plant import MujocoPlant
+
+    panda = Panda(build_chain=False)
+    plant = MujocoPlant(1, perturbation=cfg.plant.perturbation(), seed=cfg.plant.seed, kinematics=panda)
+    est = build_force_estimate(cfg.sensing, panda, plant)
+    for name in ("sigma", "resolution", "offset", "damping", "torque_limit"):
+        torch.testing.assert_close(getattr(fe, name), getattr(est, name), rtol=0, atol=0, msg=name)
+    assert (fe.a_obs, fe.a_f, fe.lam2, fe.key, fe.clip) == (est.a_obs, est.a_f, est.lam2, est.key, True)

@@ -163,14 +163,18 @@ def test_force_source_config_rules():
         load_config(HRIDemoConfig, sensing, [jte, "sensing.tau_offset=0", "sensing.tcp_offset=[1,2,3]"],
                     reject_ignored=True)
     with pytest.raises(ConfigError, match=r"'sensing.observer_gain' is ignored: sensing.enabled is false"):
-        load_config(HRIDemoConfig, config_path("hri_demo.yaml"), ["sensing.observer_gain=50"], reject_ignored=True)
-    off = load_config(HRIDemoConfig, config_path("hri_demo.yaml"), [jte], reject_ignored=True)
+        load_config(HRIDemoConfig, config_path("hri_demo.yaml"), ["sensing.enabled=false", "sensing.observer_gain=50"],
+                    reject_ignored=True)
+    with pytest.raises(ConfigError, match=r"'sensing.calibration_offset' is ignored: sensing.bias_calibration is false"):
+        load_config(HRIDemoConfig, config_path("hri_demo.yaml"), ["sensing.calibration_offset=0.01"], reject_ignored=True)
+    off = load_config(HRIDemoConfig, None, [jte], reject_ignored=True)
     with pytest.raises(ValueError, match=r"^sensing.force_source: 'joint_torque_estimate' needs sensing.enabled"):
         validate_config(off)
     for bad, key in (("sensing.force_source=strain_gauge", "sensing.force_source"),
                      ("sensing.observer_gain=2000", "sensing.observer_gain"),
                      ("sensing.tau_resolution=-1", "sensing.tau_resolution"),
-                     ("sensing.force_cutoff_hz=0", "sensing.force_cutoff_hz")):
+                     ("sensing.force_cutoff_hz=0", "sensing.force_cutoff_hz"),
+                     ("sensing.calibration_offset=0.5", "sensing.calibration_offset")):
         c = load_config(HRIDemoConfig, sensing, [jte, bad])
         with pytest.raises(ValueError, match=key):
             validate_config(c)
@@ -232,3 +236,47 @@ def test_link_side_sensors_do_not_see_the_drive_losses(panda):
     assert biggest_loss > 0.1                 # the drive losses are not negligible here
     assert worst_link < 1e-9
     assert worst_motor > 0.1                  # ... and a motor-side reading carries them
+
+
+def test_fit_force_bias_recovers_an_affine_reading_and_refuses_degenerate_poses():
+    from torch_hri.hri.calibration import calibration_targets, fit_force_bias
+
+    targets, windows = calibration_targets(0.02, 1e-3)
+    dx = torch.stack([targets[a:b].mean(0) for a, b in windows])          # the 7 held poses
+    assert dx.shape == (7, 3) and float(dx.abs().max()) == pytest.approx(0.02)
+    assert torch.equal(targets[0], torch.zeros(3, dtype=torch.float64)) and torch.equal(targets[-1], targets[0])
+    S = torch.tensor([[-54.0, 9.0, -4.8], [1.1, 0.0, 2.2], [-9.2, 2.0, -1.4]], dtype=torch.float64)
+    e0 = torch.tensor([-0.4, -0.4, -1.9], dtype=torch.float64)
+    fb = fit_force_bias(dx, e0 + dx @ S.T, 6.0)
+    torch.testing.assert_close(fb.gain, S, rtol=0, atol=1e-9)
+    torch.testing.assert_close(fb.offset, e0, rtol=0, atol=1e-12)
+    torch.testing.assert_close(fb(e0[None] + dx[3:4] @ S.T, dx[3:4]), torch.zeros(1, 3, dtype=torch.float64),
+                               rtol=0, atol=1e-9)
+    with pytest.raises(ValueError, match="span the three axes"):
+        fit_force_bias(dx[:, :1].expand(7, 3).contiguous(), dx, 1.0)
+
+
+def test_bias_calibration_finds_the_resting_bias_mujoco_predicts(panda):
+    """DoubleLoop's no-contact calibration on the perturbed plant (noise off): its offset e0 is the resting
+    estimate at home that mj_inverse predicts, pinv(Jᵀ)(Ĝ − G − o) (the test above without the fit), to 0.05 N,
+    and the correction leaves the holds' readings within the fit's residual."""
+    from torch_hri.hri.double_loop import DoubleLoop
+
+    cfg = HRIDemoConfig()
+    cfg.sensing.enabled, cfg.sensing.force_source, cfg.sensing.bias_calibration = True, "joint_torque_estimate", True
+    cfg.sensing.tau_noise_std, cfg.sensing.tau_resolution = 0.0, 0.0
+    cfg.sensing.q_noise_std, cfg.sensing.q_resolution, cfg.sensing.dq_noise_std = 0.0, 0.0, 0.0
+    cfg.inner.k_i = cfg.inner.K2 = None   # the lag-aware gains the command path needs
+    loop = DoubleLoop(cfg)
+    fb = loop._calibrate_force_bias()
+    plant = loop.plant
+    q0 = panda.q_home.double().numpy()
+    tau = _holding_torque(plant.models[0], q0)
+    _, _, J6 = panda.fk_jacobian(panda.q_home[None].double())
+    J = J6[0]
+    dG = panda.gravity(panda.q_home[None].double())[0] - tau[0]
+    lam2 = cfg.sensing.force_pinv_damping ** 2
+    expected = torch.linalg.solve(J @ J.T + lam2 * torch.eye(6, dtype=torch.float64), J @ (dG - loop.force_estimate.offset))[:3]
+    torch.testing.assert_close(fb.offset, expected, rtol=0, atol=0.05)
+    assert float(fb.gain.abs().max()) > 5.0            # the ±20 % masses leave a slope a learner would misread
+    assert float(fb.residual_rms_N.max()) < 0.05

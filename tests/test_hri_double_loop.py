@@ -19,15 +19,18 @@ from torch_hri.outer import greedy_gain
 
 from torch_hri.experiments import hri_demo as hri_demo
 
+#: the idealised demo (exact sensors, the dataclass defaults): the default config is the paper's heavier experiment
+IDEAL = "configs/hri_demo_ideal.yaml"
+
 # 3 episodes of 1 s (distinct s1:s2 ratios per axis), 1 s of behaviour law, 1 s of the learned law
-REDUCED = ["phases.collect=3", "phases.segment=1", "phases.learn=1", "phases.apply=1", "output.progress=false",
+REDUCED = ["phases.collect=3", "phases.segment=1", "phases.learn=1", "phases.apply=1", "phases.replay=0", "output.progress=false",
            "output.tb_every=50", "outer.method=vi", "human.noise_std=0.0"]  # VI on clean data (indirect: below)
 
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("hri_demo")
-    argv = ["--out", str(out)] + sum((["--set", s] for s in REDUCED), [])
+    argv = ["--out", str(out), "--config", IDEAL] + sum((["--set", s] for s in REDUCED), [])
     assert run_cli(hri_demo.main, argv) == 0
     return out, json.loads((out / "result.json").read_text())
 
@@ -174,20 +177,34 @@ def test_render_reports_cleanly(tmp_path):
     assert not (tmp_path / "none" / hri_demo.VIDEO).exists()
 
 
-def test_yaml_config_equals_the_dataclass_defaults():
-    """configs/hri_demo.yaml documents the defaults; the CLI reads it, so they must not drift apart."""
-    from torch_hri.config import load_config
+#: what the default config (the paper's experiment) sets beyond the dataclass defaults (configs/hri_demo_ideal.yaml)
+PAPER_EXPERIMENT = [
+    "phases.collect=30", "phases.replay=6", "outer.intercept=global", "outer.exploration=multisine",
+    "outer.explore_band_hz=[0.2,3.0]", "outer.explore_components=10", "outer.explore_scale=1.8", "inner.k_i=null",
+    "inner.K2=null", "inner.nn_sigma=0.1", "sensing.enabled=true", "sensing.force_source=joint_torque_estimate"]
+
+
+def test_yaml_configs_equal_the_dataclass_defaults_and_say_how_they_differ():
+    """configs/hri_demo_ideal.yaml documents the dataclass defaults; configs/hri_demo.yaml (what the CLI reads
+    by default) is those plus exactly PAPER_EXPERIMENT; configs/hri_demo_sensing.yaml is the default with a wrist
+    sensor instead of the estimate. None may drift from the others."""
+    from torch_hri.config import apply_overrides, load_config
 
     from torch_hri.resources import config_path
 
-    assert load_config(HRIDemoConfig, config_path("hri_demo.yaml")) == HRIDemoConfig()
+    assert load_config(HRIDemoConfig, config_path("hri_demo_ideal.yaml")) == HRIDemoConfig()
+    default = load_config(HRIDemoConfig, config_path("hri_demo.yaml"))
+    assert default == apply_overrides(HRIDemoConfig(), PAPER_EXPERIMENT)
+    assert hri_demo.DEFAULT_CONFIG == "configs/hri_demo.yaml"
+    wrist = load_config(HRIDemoConfig, config_path("hri_demo_sensing.yaml"))
+    assert wrist == apply_overrides(default, ["sensing.force_source=wrist_ft"])
 
 
 @pytest.mark.slow
 def test_indirect_method_runs_in_the_demo(tmp_path):
     """outer.method=indirect: the identified window model's DARE gives the law; its own warnings are reported."""
     out = tmp_path / "ind"
-    argv = ["--out", str(out), "--set", "output.plots=false", "--set", "output.tensorboard=false"] + \
+    argv = ["--out", str(out), "--config", IDEAL, "--set", "output.plots=false", "--set", "output.tensorboard=false"] + \
         sum((["--set", s] for s in REDUCED), []) + ["--set", "outer.method=indirect", "--set", "human.noise_std=0.1"]
     assert run_cli(hri_demo.main, argv) == 0
     res = json.loads((out / "result.json").read_text())
@@ -225,12 +242,4 @@ def test_demo_with_sensing_on(demo, tmp_path, capsys):
     assert "sensing.dq_source" in capsys.readouterr().err and not (tmp_path / "bad").exists()
 
 
-def test_sensing_config_is_the_default_demo_with_sensing_on():
-    """configs/hri_demo_sensing.yaml repeats configs/hri_demo.yaml: it may differ only in the switch and the
-    (derived) inner gains, so the two cannot drift apart."""
-    from torch_hri.config import apply_overrides, load_config
-    from torch_hri.resources import config_path
 
-    sensing = load_config(HRIDemoConfig, config_path("hri_demo_sensing.yaml"))
-    base = load_config(HRIDemoConfig, config_path("hri_demo.yaml"))
-    assert sensing == apply_overrides(base, ["sensing.enabled=true", "inner.k_i=null", "inner.K2=null"])

@@ -224,7 +224,7 @@ def test_demo_replay_adds_keys_and_a_figure_and_changes_nothing_else(tmp_path):
 
     from torch_hri.experiments import hri_demo
 
-    tiny = ["--set", "phases.collect=0.6", "--set", "phases.segment=0.3", "--set", "phases.learn=0", "--set",
+    tiny = ["--config", "configs/hri_demo_ideal.yaml", "--set", "phases.collect=0.6", "--set", "phases.segment=0.3", "--set", "phases.learn=0", "--set",
             "phases.apply=0.3", "--set", "output.tensorboard=false", "--set", "output.progress=false"]
     runs = {}
     for name, extra in (("off", []), ("on", ["--set", "phases.replay=0.3", "--set", "output.plots=true"])):

@@ -29,6 +29,11 @@ def _sets(keys):
     return sum((["--set", k] for k in keys), [])
 
 
+def _demo_sets(keys):
+    """--set pairs on the idealised demo config (the default one is the paper's longer experiment)."""
+    return ["--config", "configs/hri_demo_ideal.yaml"] + _sets(keys)
+
+
 def test_biased_gain_converges_but_is_not_reliable():
     run = run_opfb(apply_overrides(load_config(OPFBConfig, "configs/opfb_paper.yaml"), BIASED))
     a = run.assessment[0]
@@ -121,7 +126,7 @@ def test_collect_too_short_for_the_outer_loop_is_refused_before_any_file(tmp_pat
     for over, need in ((["phases.collect=2"], "needs at least 2"),  # one 2 s episode, the default indirect method
                        (["phases.collect=4", "outer.method=vi"], "needs at least 3")):
         out = tmp_path / "one"
-        assert run_cli(hri_demo.main, ["--out", str(out)] + _sets(over)) == 1
+        assert run_cli(hri_demo.main, ["--out", str(out)] + _demo_sets(over)) == 1
         err = capsys.readouterr().err
         assert err.startswith("error: config key 'phases.collect':") and need in err and err.count("\n") == 1, err
         assert not out.exists()
@@ -136,7 +141,7 @@ def test_demo_warnings_reach_stderr_and_report(tmp_path, capsys):
     from torch_hri.experiments import hri_demo
 
     out = tmp_path / "demo"
-    rc = run_cli(hri_demo.main, ["--out", str(out)] + _sets(TINY_DEMO))
+    rc = run_cli(hri_demo.main, ["--out", str(out)] + _demo_sets(TINY_DEMO))
     err = capsys.readouterr().err
     res = json.loads((out / "result.json").read_text())
     report = (out / "report.md").read_text()

@@ -114,7 +114,8 @@ def test_double_loop_demo_runs_on_the_ur5e_with_the_default_config(tmp_path, one
     reduced = ["phases.collect=3", "phases.segment=1", "phases.learn=1", "phases.apply=1", "output.progress=false",
                "output.plots=false", "output.tensorboard=false", "outer.method=vi", "human.noise_std=0.0"]
     out = tmp_path / "demo"
-    argv = ["--robot", str(asset_path("ur5e.xml")), "--out", str(out)] + sum((["--set", s] for s in reduced), [])
+    argv = ["--robot", str(asset_path("ur5e.xml")), "--out", str(out), "--config", "configs/hri_demo_ideal.yaml"]
+    argv += sum((["--set", s] for s in reduced), [])
     assert run_cli(hri_demo.main, argv) == 0
     r = _result(out)
     assert r["summary"]["bounds_held"] and r["summary"]["joint_limit_violations"] == 0

@@ -19,6 +19,12 @@ The schedule is branch-free (``torch.where`` on the step index), so the exported
 data-dependent control flow. The step index is k = round(t / dt); the exosystem state s(k) (the human's
 target s1 enters y) comes from :class:`~torch_hri.deploy.scenario.Exosystem` with the scenario's seed.
 
+Optional parts inside the step, in the demo's order (:meth:`~torch_hri.hri.double_loop.DoubleLoop.run`): the
+joint sensor on the true (q, q̇, F), the joint-torque force estimate
+(:class:`~torch_hri.deploy.force_estimate.JointTorqueForceEstimateModule`) replacing the force input by the
+robot's own estimate from the measured (q, q̇), the command path on the saturated torque, and the estimate's
+torque sensors reading what the command path applies.
+
 Stateful: call once per inner step, in order, from t = 0. Shapes: q, q̇ (1, 7); F (1, 3); t () float64;
 τ (1, 7).
 """
@@ -256,15 +262,21 @@ class DeployedDoubleLoop(nn.Module):
         command: optional command path applied to the saturated torque last, ``command(tau, qd_m) -> (sent,
             applied, rate_clipped)`` (:class:`~torch_hri.sim.sensing.CommandPath`: velocity guard, torque-rate
             limiter, delay); the module returns ``applied``. None: the saturated torque.
+        force_estimate: optional TCP force estimate from joint-torque sensors
+            (:class:`~torch_hri.deploy.force_estimate.JointTorqueForceEstimateModule`, on the same ``panda``):
+            ``force_estimate(q_m, qd_m) -> F`` replaces the force input for the outer loop and the controller
+            (the input F is then ignored), and ``force_estimate.sense_torque(applied, k)`` reads the torque
+            that leaves the step. None: F (after the sensor) is the measured force.
 
     ``forward(q, qd, F, t) -> tau`` (1, 7). ``reset()`` returns every state to t = 0 with the initial weights.
-    Both optional parts are reset to batch (1,) here and run inside the scripted / exported step; their
+    The optional parts are reset to batch (1,) here and run inside the scripted / exported step; their
     randomness must come from tensor state (as :mod:`torch_hri.prng`) for C++ to draw the same numbers.
     """
 
     def __init__(self, cfg: HRIDemoConfig, L: Optional[Tensor] = None, W: Optional[Tensor] = None,
                  panda: Optional[PandaModule] = None, dt: float = 1e-3, explore_scale: float = 0.0,
-                 sensor: Optional[nn.Module] = None, command: Optional[nn.Module] = None) -> None:
+                 sensor: Optional[nn.Module] = None, command: Optional[nn.Module] = None,
+                 force_estimate: Optional[nn.Module] = None) -> None:
         super().__init__()
         dtype = torch.float64
         self.panda = panda if panda is not None else PandaModule()
@@ -273,6 +285,11 @@ class DeployedDoubleLoop(nn.Module):
         self.n_hold = int(round(o.h / dt))
         self.n_segment = int(round(cfg.phases.segment / dt))
         self.explore_scale = float(explore_scale)
+        if self.explore_scale != 0.0 and o.exploration != "paper":
+            # the deployed step draws Sec. 4.2's series only; an exported collect phase with another
+            # exploration would not be the demo's
+            raise ValueError(f"explore_scale: the deployed loop explores with outer.exploration = 'paper' only, "
+                             f"the config has {o.exploration!r}; export the apply phase (explore_scale = 0)")
         self.use_measured = o.output == "measured"
         adm = build_admittance(cfg, batch=1, dtype=dtype)
         law = adm.L if L is None else L.detach().to(dtype)
@@ -291,7 +308,8 @@ class DeployedDoubleLoop(nn.Module):
         self.register_buffer("omega", torch.arange(1, 11, dtype=dtype))
         self.sensor = sensor
         self.command = command
-        for part in (sensor, command):
+        self.force_estimate = force_estimate
+        for part in (sensor, command, force_estimate):
             if part is not None:
                 part.reset([1])
         self._commit = StateCommit(self)  # eager / torch.export only (TorchScript rebinds directly)
@@ -311,13 +329,13 @@ class DeployedDoubleLoop(nn.Module):
     @torch.jit.unused
     def reset(self) -> None:
         """Every state back to t = 0: windows, admittance, IK, network weights Ŵ ← the initial ones, the sensor's
-        noise stream and last sample, the command path's limiter and delay line (eager only: a deployed program
-        starts from a freshly loaded module)."""
+        noise stream and last sample, the command path's limiter and delay line, the force estimate's observer,
+        filter and torque-noise stream (eager only: a deployed program starts from a freshly loaded module)."""
         self.outer.reset()
         self.ik.reset()
         snap = self._commit.snapshot()
         self.controller.reset([1])
-        for part in (self.sensor, self.command):
+        for part in (self.sensor, self.command, self.force_estimate):
             if part is not None:
                 part.reset([1])
         self._compensators.W = self.W0.clone()
@@ -325,7 +343,8 @@ class DeployedDoubleLoop(nn.Module):
 
     def forward(self, q: Tensor, qd: Tensor, F: Tensor, t: Tensor) -> Tensor:
         """τ (1, 7) for q, q̇ (1, 7), the measured TCP force F (1, 3) and the time t () [s]. Without a sensor q, q̇
-        are the measured ones; with one (``sensor=``) they are the true ones, which it measures."""
+        are the measured ones; with one (``sensor=``) they are the true ones, which it measures. With a
+        ``force_estimate`` F is ignored: the force is estimated inside from the joint torques."""
         if torch.jit.is_scripting():
             return self.step(q, qd, F, t)
         else:
@@ -339,6 +358,11 @@ class DeployedDoubleLoop(nn.Module):
             # the sample index comes from the input t: a counter advanced from its own buffer alone would be
             # folded into a constant by AOTInductor (docs/deploy.md)
             q, qd, F = sensor(q, qd, F, k)
+        force_estimate = self.force_estimate
+        if force_estimate is not None:
+            # a Panda has no wrist sensor: what the outer loop and the controller see is the estimate from the
+            # measured joint state (DoubleLoop.run's order), whatever F came in
+            F = force_estimate(q, qd)
         outer = torch.remainder(k, self.n_hold) == 0
         new_episode = torch.logical_and(torch.remainder(k, self.n_segment) == 0, k > 0)
         s = self.exo(k).to(q.dtype)
@@ -362,5 +386,9 @@ class DeployedDoubleLoop(nn.Module):
         command = self.command
         if command is not None:
             _, tau, _ = command(tau, qd)
+        if force_estimate is not None:
+            # the joint-torque sensors read what the joints get this sample; the draw index is the input's k,
+            # not the estimate's own counter (AOTInductor would freeze that, as for the sensor above)
+            force_estimate.sense_torque(tau, k)
         self.controller.adapt(diag, self.dt)
         return tau

@@ -37,6 +37,7 @@ from torch_hri import torchscript
 from torch_hri.cli import experiment_parser
 from torch_hri.config import config_from_args, to_dict
 from torch_hri.deploy.controller import DeployedDoubleLoop
+from torch_hri.deploy.force_estimate import build_force_estimate_module
 from torch_hri.deploy.plant import closed_loop, read_trajectory_csv, save_plant_xml, steps_of
 from torch_hri.deploy.scenario import ScenarioModule
 from torch_hri.hri.checkpoint import load_checkpoint
@@ -66,9 +67,11 @@ def build_modules(cfg: HRIDemoConfig, checkpoint: str | Path | None = None, dtyp
     """(config, controller, scenario, perturbed plant MjModel, base MJCF text, law description).
 
     The eager modules: :class:`DeployedDoubleLoop` (with the checkpoint's law and weights, if given; with the
-    ``sensing`` section's joint sensor and command path inside when ``sensing.enabled``) and
-    :class:`ScenarioModule`, both in ``dtype``; the plant drawn exactly as the demo's
-    (``MujocoPlant(1, perturbation, seed)``).
+    ``sensing`` section's joint sensor and command path inside when ``sensing.enabled``, and the joint-torque
+    force estimate when ``sensing.force_source = joint_torque_estimate``: the demo's
+    :func:`~torch_hri.sim.force_estimate.build_force_estimate` on the same nominal Panda and plant, converted
+    to :class:`~torch_hri.deploy.force_estimate.JointTorqueForceEstimateModule`) and :class:`ScenarioModule`,
+    both in ``dtype``; the plant drawn exactly as the demo's (``MujocoPlant(1, perturbation, seed)``).
     """
     panda = Panda(build_chain=False)
     L = W = None
@@ -80,11 +83,20 @@ def build_modules(cfg: HRIDemoConfig, checkpoint: str | Path | None = None, dtyp
     plant = MujocoPlant(1, perturbation=cfg.plant.perturbation(), seed=cfg.plant.seed, kinematics=panda)
     validate_config(cfg, plant.dt)
     sensor, command, _ = command_path(cfg.sensing, plant, 7)  # (None, None) unless sensing.enabled
-    ctrl = DeployedDoubleLoop(cfg, L, W, PandaModule(panda), plant.dt, sensor=sensor, command=command)
+    pm = PandaModule(panda)
+    # None unless sensing.force_source = joint_torque_estimate; on the controller's PandaModule, as the demo's
+    # estimate runs on the controller's nominal Panda
+    force_estimate = build_force_estimate_module(cfg.sensing, panda, plant, pm)
+    ctrl = DeployedDoubleLoop(cfg, L, W, pm, plant.dt, sensor=sensor, command=command, force_estimate=force_estimate)
     scen = ScenarioModule(cfg, ctrl.p_home.reshape(3), plant.dt)
     ctrl.to(dtype)
     scen.to(dtype)
     return cfg, ctrl, scen, plant.models[0], plant.xml, law
+
+
+def _force_estimated(cfg: HRIDemoConfig) -> bool:
+    """Whether the exported controller estimates the TCP force itself (the rule of ``build_force_estimate``)."""
+    return bool(cfg.sensing.enabled and cfg.sensing.force_source == "joint_torque_estimate")
 
 
 def load_aoti(path: str | Path):
@@ -148,6 +160,7 @@ def export_dir(out: Path, cfg: HRIDemoConfig, checkpoint=None, dtype_name: str =
         torch._inductor.aoti_compile_and_package(ep, package_path=str(out / AOTI_FILE))
         checks["aoti_vs_eager_max_abs_tau"] = float(np.abs(_feed(load_aoti(out / AOTI_FILE), inputs) - tau_eager).max())
     panda = ctrl.panda
+    estimated = _force_estimated(cfg)
     meta = {
         "format": META_FORMAT,
         "dt": float(model.opt.timestep),
@@ -158,7 +171,10 @@ def export_dir(out: Path, cfg: HRIDemoConfig, checkpoint=None, dtype_name: str =
         "controller": {"file": "controller.ts", "program": "controller.pt2",
                        "inputs": ["q (1, 7) rad", "qd (1, 7) rad/s", "F_meas (1, 3) N on the TCP, world frame"
                                   + ("; with sensing on, q and qd are the true ones: the simulated sensor is inside"
-                                     if cfg.sensing.enabled else ""),
+                                     if cfg.sensing.enabled else "")
+                                  + ("; with sensing.force_source = joint_torque_estimate, F_meas is ignored: the "
+                                     "force is estimated inside from the joint torques (simulated joint-torque "
+                                     "sensors, momentum observer, nominal model)" if estimated else ""),
                                   "t () float64 s, t = k dt from 0, one call per step"],
                        "outputs": ["tau (1, 7) N·m, saturated at the torque limits" + (
                            "; with sensing on: after the command path (velocity guard, low-pass, rate limiter, "
@@ -166,7 +182,9 @@ def export_dir(out: Path, cfg: HRIDemoConfig, checkpoint=None, dtype_name: str =
                        "sensing": to_dict(cfg.sensing)},
         "scenario": {"file": "scenario.ts",
                      "inputs": ["t () float64 s", "p (1, 3) m TCP position, world", "v (1, 3) m/s TCP velocity, world"],
-                     "outputs": ["F_true (1, 3) N, applied at the TCP", "F_meas (1, 3) N, to the controller"]},
+                     "outputs": ["F_true (1, 3) N, applied at the TCP", "F_meas (1, 3) N, to the controller"
+                                 + ("; ignored there: the controller estimates the force from the joint torques"
+                                    if estimated else "")]},
         "torque_limit": panda.torque_limit.to(torch.float64).tolist(),
         "plant_xml": xml_info,
         "checks": checks,

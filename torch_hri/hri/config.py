@@ -207,6 +207,10 @@ class DemoSensingConfig(SensingSection):
     observer_gain: float = 100.0  # 1/s, K_O of the momentum observer (assumption; at most 1/dt)
     force_cutoff_hz: Optional[float] = 30.0  # Hz, low-pass of the TCP estimate (assumption); null = off
     force_pinv_damping: float = 1e-3  # λ of (Jᵀ)⁺ = (J Jᵀ + λ² I)⁻¹ J, as in the IK's J⁺
+    # before the person takes the robot: hold the TCP at home and at ±calibration_offset along x, y, z with nothing
+    # touching, fit the estimate's reading e(Δx) = e0 + S Δx and subtract it from then on (torch_hri.hri.calibration)
+    bias_calibration: bool = False
+    calibration_offset: float = 0.02  # m
 
     def ignored_keys(self) -> list[tuple[str, tuple[str, ...], str]]:
         """:meth:`SensingSection.ignored_keys` plus the force-source rules: the torque-sensor keys are
@@ -224,6 +228,8 @@ class DemoSensingConfig(SensingSection):
                                                           "(the force noise comes from the torque sensors)"))
             if self.tau_offset is not None:
                 out.append(("tcp_offset", ("tau_offset",), "sensing.tau_offset is given"))
+            if not self.bias_calibration:
+                out.append(("calibration_offset", ("bias_calibration",), "sensing.bias_calibration is false"))
         return out
 
     def validate(self, prefix: str = "sensing") -> None:
@@ -250,11 +256,15 @@ class DemoSensingConfig(SensingSection):
             raise ValueError(f"{prefix}.force_cutoff_hz: must be > 0 or null, got {self.force_cutoff_hz}")
         if not (math.isfinite(self.force_pinv_damping) and self.force_pinv_damping >= 0):
             raise ValueError(f"{prefix}.force_pinv_damping: must be finite and >= 0, got {self.force_pinv_damping}")
+        if not (isinstance(self.calibration_offset, (int, float)) and math.isfinite(self.calibration_offset)
+                and 0.001 <= self.calibration_offset <= 0.1):
+            raise ValueError(f"{prefix}.calibration_offset: expected a TCP offset in [0.001, 0.1] m, got "
+                             f"{self.calibration_offset!r}")
 
 
 #: the keys of ``sensing:`` only the joint-torque estimate uses
 TORQUE_SENSOR_KEYS = ("tau_noise_std", "tau_resolution", "tau_offset", "tcp_offset", "observer_gain",
-                      "force_cutoff_hz", "force_pinv_damping")
+                      "force_cutoff_hz", "force_pinv_damping", "bias_calibration", "calibration_offset")
 
 
 @dataclasses.dataclass

@@ -48,6 +48,7 @@ from ..sim.force_estimate import ForceErrorStats, build_force_estimate
 from ..sim.sensing import command_metrics, command_path
 from .admittance import AXES, impedance_from_gain
 from .builders import build_admittance, build_inner
+from .calibration import ForceBias, calibration_targets, fit_force_bias
 from .checkpoint import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint
 from .config import (AdmittanceConfig, ContactConfig, HRIDemoConfig, HumanModelConfig, IKConfig, InnerLoopConfig,
                      METHODS, OuterLoopConfig, OutputConfig, PHASES, PhaseConfig, PlantConfig, resolved_gamma,
@@ -115,6 +116,8 @@ class DoubleLoop:
         self.sensor, self.command, self.command_limits = command_path(cfg.sensing, plant, self.panda.n_dof)
         # sensing.force_source = joint_torque_estimate: the robot's own TCP force estimate (else None)
         self.force_estimate = build_force_estimate(cfg.sensing, self.panda, plant)
+        # sensing.bias_calibration: the estimate's pose-dependent bias, fitted before the run (torch_hri.hri.calibration)
+        self.force_bias: Optional[ForceBias] = None
         self.scenario = DemoScenario(cfg, self.dt)
         self.schedule = PhaseSchedule.from_config(cfg, self.dt)
         self.learned: Optional[LearnedLaw] = None
@@ -142,6 +145,9 @@ class DoubleLoop:
         if replay is not None:  # replay hook (torch_hri.hri.replay): its episodes only, all in the apply phase
             sch = dataclasses.replace(sch, n_collect=0, n_learn=0, n_apply=len(replay.s0) * sch.n_segment)
         panda, plant, adm, scen = self.panda, self.plant, self.admittance, self.scenario
+        if (replay is None and self.force_estimate is not None and cfg.sensing.bias_calibration
+                and self.force_bias is None):
+            self.force_bias = self._calibrate_force_bias()  # nothing touching yet; a replay reuses it
         Qm = torch.tensor([[o.Q1, 0.0, 0.0], [0.0, o.Q2, -o.Q2 * o.G1], [0.0, -o.G1 * o.Q2, o.G1 ** 2 * o.Q2]],
                           dtype=torch.float64)
         st = plant.reset(panda.q_home[None].to(torch.float64), torch.zeros(1, panda.n_dof, dtype=torch.float64))
@@ -152,6 +158,7 @@ class DoubleLoop:
         if self.force_estimate is not None:
             self.force_estimate.reset()
         force_error = ForceErrorStats()  # the raw measured force against F_true over the collect phase
+        corrected_error = ForceErrorStats()  # ... and after the calibration's correction, what the loop uses
         q0 = st.q.clone()
         p_home, R_home = panda.fk(q0)
         ik = CartesianReference(panda, cfg.ik, q0, R_home)
@@ -208,6 +215,10 @@ class DoubleLoop:
                     F_meas = self.force_estimate(q, qd)
                 if phase == 0:
                     force_error.add(F_meas - F_true)
+                if self.force_bias is not None:  # the calibrated bias at the measured TCP offset
+                    F_meas = self.force_bias(F_meas, panda.fk(q)[0] - p_home)
+                    if phase == 0:
+                        corrected_error.add(F_meas - F_true)
                 if k % sch.n_hold == 0:  # outer sample: y_k, then u_k held for h (zero-order hold)
                     y = torch.stack([xd_r, x_r, s[..., 0]] if o.output == "reference" else [xd_m, x_m, s[..., 0]], -1)
                     e = scen.exploration(k_outer) if phase == 0 else torch.zeros(3, dtype=torch.float64)
@@ -263,6 +274,9 @@ class DoubleLoop:
         metrics = summarize_run(L, panda.q_min, panda.q_max)
         metrics["force_sensor"] = {"source": cfg.sensing.force_source if cfg.sensing.enabled else "wrist_ft",
                                    **force_error.summary()}
+        if self.force_bias is not None:
+            metrics["force_sensor"]["calibration"] = self.force_bias.summary()
+            metrics["force_sensor"]["corrected"] = corrected_error.summary()
         n_explore = sum(1 for p in outer["phase"] if p == 0)  # the collect phase's outer samples, k = 0, 1, ...
         metrics["exploration_rms_N"] = (None if not n_explore else  # per axis over the collect phase's samples
                                         torch.stack([scen.exploration(j) for j in range(n_explore)]).pow(2).mean(0).sqrt().tolist())
@@ -274,6 +288,45 @@ class DoubleLoop:
                 (log.tau_applied[1:] - log.tau_applied[:-1]).abs().reshape(-1, panda.n_dof).amax(0) / dt).tolist()
         return DoubleLoopResult(L, self.learned, metrics,
                                 {"loop_s": wall, "solve_s": t_solve, "sim_s": sch.total * dt, "steps": sch.total})
+
+    def _calibrate_force_bias(self) -> ForceBias:
+        """Hold the TCP at the calibration poses with nothing touching and fit the estimate's bias
+        (:mod:`torch_hri.hri.calibration`); the same inner loop, sensors and command path as :meth:`run`, which
+        afterwards starts from home at rest with every part reset, as it always does."""
+        panda, plant = self.panda, self.plant
+        targets, windows = calibration_targets(self.cfg.sensing.calibration_offset, self.dt)
+        st = plant.reset(panda.q_home[None].to(torch.float64), torch.zeros(1, panda.n_dof, dtype=torch.float64))
+        self.controller.reset((1,))
+        for part in (self.sensor, self.command):
+            if part is not None:
+                part.reset([1])
+        self.force_estimate.reset()
+        p_home, R_home = panda.fk(st.q)
+        ik = CartesianReference(panda, self.cfg.ik, st.q.clone(), R_home)
+        zero = torch.zeros(1, 3, dtype=torch.float64)
+        F_log, x_log = [], []
+        with torch.no_grad():
+            for k in range(targets.shape[0]):
+                q, qd = st.q, st.qd
+                if self.sensor is not None:
+                    q, qd, _ = self.sensor(q, qd, zero)
+                F_hat = self.force_estimate(q, qd)
+                F_log.append(F_hat[0])
+                x_log.append(panda.fk(q)[0][0] - p_home[0])
+                q_r, qd_r, qdd_r = ik.step(p_home + targets[k][None], zero, zero, self.dt)
+                tau_cmd, diag = self.controller(q, qd, q_r, qd_r, qdd_r, F_hat)
+                if not bool(diag.inside.all()):
+                    raise RuntimeError(f"force-bias calibration, t = {k * self.dt:.3f} s: the tracking error left "
+                                       f"the ABLF barrier; lower sensing.calibration_offset")
+                tau, _ = self.saturation(tau_cmd)
+                tau_plant = self.command(tau, qd)[1] if self.command is not None else tau
+                st = plant.step(tau_plant)
+                self.force_estimate.sense_torque(tau_plant, plant.joint_losses())
+                self.controller.adapt(diag, self.dt)
+        F_all, x_all = torch.stack(F_log), torch.stack(x_log)
+        F_p = torch.stack([F_all[a:b].mean(0) for a, b in windows])
+        x_p = torch.stack([x_all[a:b].mean(0) for a, b in windows])
+        return fit_force_bias(x_p, F_p, targets.shape[0] * self.dt)
 
     def _log_step(self, writer, k: int, diag, F: torch.Tensor, u: torch.Tensor, dx: torch.Tensor) -> None:
         ms = int(round(k * self.dt * 1000))  # the TensorBoard step is the simulated time in ms
