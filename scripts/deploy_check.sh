@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # The C++ deployment check of CI: build deploy/build/hri_rt against the repository's .venv (made by
-# scripts/setup.sh), export the demo's double loop, run 0.5 s of the C++ 1 kHz loop and replay it in
-# Python (exit status 1 above 1e-9 rad / 1e-6 N·m); then the same with realistic sensing and libfranka's
-# command path inside the exported controller (configs/hri_demo_sensing.yaml). Nothing is cached outside
-# the repository.
+# scripts/setup.sh), export the default demo's double loop (sensing, libfranka's command path and the
+# joint-torque force estimate inside the exported controller), run 0.5 s of the C++ 1 kHz loop and replay it in
+# Python (exit status 1 above 1e-9 rad / 1e-6 N·m); then the same with a wrist force sensor instead of the
+# estimate (configs/hri_demo_sensing.yaml). Nothing is cached outside the repository.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export PATH="$PWD/.venv/bin:$PATH"

@@ -554,7 +554,7 @@ def cases_results(tmp: Path):
            "minimum, nothing written", (err[-1] if err else "")[:130],
            rc == 1 and len(err) == 1 and "phases.collect" in err[0] and "at least 2" in err[0]
            and not (tmp / "one").exists())
-    rc, err = run(["demo", "--out", "short", "--set", "phases.collect=0.6", "--set", "phases.segment=0.3",
+    rc, err = run(["demo", "--out", "short", "--config", "configs/hri_demo_ideal.yaml", "--set", "phases.collect=0.6", "--set", "phases.segment=0.3",
                    "--set", "phases.learn=0", "--set", "phases.apply=0", "--set", "output.progress=false",
                    "--set", "output.plots=false", "--set", "output.tensorboard=false"])
     res = load(tmp / "short" / "result.json")
@@ -724,10 +724,10 @@ def cases_details(tmp: Path):
     yield "`--set gamma=[1, 1, … one million values]`", "one short error line (the value echoed cut)", \
         f"{len(obs)} characters: {obs[:90]}…", "ConfigError" in obs and len(obs) < 300
     # keys a command would ignore
-    rc, err = cli(["demo", "--set", "sensing.q_noise_std=1e-4", "--out", "ig1"], tmp)
-    yield ("`demo --set sensing.q_noise_std=1e-4` (the default demo has sensing off)", "error naming the key and "
-           "why it is ignored, nothing written", err[:150], rc == 1 and "sensing.q_noise_std" in err and "ignored" in err
-           and not (tmp / "ig1").exists())
+    rc, err = cli(["demo", "--set", "human.noise_std=0.2", "--out", "ig1"], tmp)
+    yield ("`demo --set human.noise_std=0.2` (the default demo's force is the joint-torque estimate)", "error naming "
+           "the key and why it is ignored, nothing written", err[:150], rc == 1 and "human.noise_std" in err
+           and "ignored" in err and not (tmp / "ig1").exists())
     rc, err = cli(["opfb", "train", "--set", "gamma=0.5", "--set", "discount_rate=1", "--out", "ig2", *FAST_OPFB], tmp)
     yield "`opfb train --set gamma=0.5 --set discount_rate=1`", "error: gamma is unused while discount_rate is set", \
         err[:150], rc == 1 and "'gamma' is ignored" in err and not (tmp / "ig2").exists()

@@ -192,7 +192,7 @@ def test_demo_estimate_on_the_exact_plant_has_no_bias(tmp_path):
     from torch_hri.experiments import hri_demo
     from torch_hri.cli import run_cli
 
-    sets = ["phases.collect=3", "phases.segment=1", "phases.learn=1", "phases.apply=1", "output.progress=false",
+    sets = ["phases.collect=3", "phases.segment=1", "phases.learn=1", "phases.apply=1", "phases.replay=0", "output.progress=false",
             "output.plots=false", "output.tensorboard=false", "plant.perturb=false",
             "sensing.force_source=joint_torque_estimate", "sensing.q_resolution=0", "sensing.q_noise_std=0",
             "sensing.dq_noise_std=0", "sensing.tau_noise_std=0", "sensing.tau_resolution=0", "sensing.tau_offset=0"]
