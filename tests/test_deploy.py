@@ -200,9 +200,9 @@ def _small_cfg(noise=0.0, **outer):
     return cfg
 
 
-def _reference_run(cfg, panda, inputs, L=None, explore_scale=0.0):
-    """The demo's own eager objects stepped exactly as DoubleLoop.run steps them (apply-phase rules)."""
-    o, dt = cfg.outer, 1e-3
+def _reference_parts(cfg, panda, L=None):
+    """The demo's own eager parts at t = 0: admittance (with law L), inner controller, saturation, home TCP, IK,
+    and the deployed module's exosystem (the segment draws)."""
     adm = build_admittance(cfg)
     if L is not None:
         adm.set_law(L)
@@ -212,7 +212,13 @@ def _reference_run(cfg, panda, inputs, L=None, explore_scale=0.0):
     q0 = panda.q_home[None].clone()
     p_home, R_home = panda.fk(q0)
     ik = CartesianReference(panda, cfg.ik, q0, R_home)
-    exo = DeployedDoubleLoop(cfg).exo
+    return adm, ctrl, sat, p_home, ik, DeployedDoubleLoop(cfg).exo
+
+
+def _reference_run(cfg, panda, inputs, L=None, explore_scale=0.0):
+    """The demo's own eager objects stepped exactly as DoubleLoop.run steps them (apply-phase rules)."""
+    o, dt = cfg.outer, 1e-3
+    adm, ctrl, sat, p_home, ik, exo = _reference_parts(cfg, panda, L)
     x_r = torch.zeros(1, 3, dtype=D)
     xd_r, u = torch.zeros_like(x_r), torch.zeros_like(x_r)
     n_hold, n_seg = round(o.h / dt), round(cfg.phases.segment / dt)
@@ -557,18 +563,11 @@ def _reference_run_sensed(cfg, panda, inputs, est):
     sensor on the true (q, q̇, F), the joint-torque estimate replacing F, outer loop, IK, controller, saturation,
     the command path, then the estimate's torque sensors on the applied torque, then the adaptation."""
     o, dt = cfg.outer, 1e-3
-    adm = build_admittance(cfg)
-    ctrl, _, _, _ = build_inner(cfg, panda)
-    ctrl.reset((1,))
-    sat = TorqueSaturation(panda.torque_limit, 7)
+    adm, ctrl, sat, p_home, ik, exo = _reference_parts(cfg, panda)
     sensor, command = _sensing_parts(panda)
     for part in (sensor, command):
         part.reset([1])
     est.reset()
-    q0 = panda.q_home[None].clone()
-    p_home, R_home = panda.fk(q0)
-    ik = CartesianReference(panda, cfg.ik, q0, R_home)
-    exo = DeployedDoubleLoop(cfg).exo
     x_r = torch.zeros(1, 3, dtype=D)
     xd_r, u = torch.zeros_like(x_r), torch.zeros_like(x_r)
     n_hold, n_seg = round(o.h / dt), round(cfg.phases.segment / dt)

@@ -36,7 +36,7 @@ from torch import Tensor, nn
 
 from ..prng import counter_normal, stream_key
 from ..robots.panda_module import PandaModule
-from ..sim.force_estimate import STREAM_TORQUE_SENSOR, JointTorqueForceEstimate, build_force_estimate
+from ..sim.force_estimate import STREAM_TORQUE_SENSOR, JointTorqueForceEstimate, build_force_estimate, check_estimate_args
 from ..sim.libfranka import lowpass_gain
 from ..validation import check_batch_shape, per_joint
 from .controller import spd_solve
@@ -76,14 +76,7 @@ class JointTorqueForceEstimateModule(nn.Module):
                  batch_shape: Sequence[int] = (1,), dtype: torch.dtype = torch.float64) -> None:
         super().__init__()
         # the same checks and derived gains as JointTorqueForceEstimate, so equal arguments give equal numbers
-        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt: must be a finite number > 0, got {dt!r}")
-        if not (math.isfinite(observer_gain) and 0 < observer_gain * dt <= 1 + 1e-12):
-            raise ValueError(f"observer_gain: must lie in (0, 1/dt = {1 / dt:g}] 1/s, got {observer_gain}")
-        if cutoff_hz is not None and not (math.isfinite(cutoff_hz) and cutoff_hz > 0):
-            raise ValueError(f"cutoff_hz: must be > 0 or None, got {cutoff_hz}")
-        if not (math.isfinite(pinv_damping) and pinv_damping >= 0):
-            raise ValueError(f"pinv_damping: must be finite and >= 0, got {pinv_damping}")
+        check_estimate_args(dt, observer_gain, cutoff_hz, pinv_damping)
         n = self.n_dof = int(panda.n_dof)
         self.panda = panda
         self.dt = float(dt)

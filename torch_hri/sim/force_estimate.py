@@ -58,7 +58,7 @@ from ..prng import counter_normal, stream_key
 from ..validation import per_joint
 from .libfranka import lowpass_gain
 
-__all__ = ["JointTorqueForceEstimate", "STREAM_TORQUE_SENSOR", "FORCE_SOURCES", "offset_from_tcp_force", "build_force_estimate",
+__all__ = ["JointTorqueForceEstimate", "check_estimate_args", "STREAM_TORQUE_SENSOR", "FORCE_SOURCES", "offset_from_tcp_force", "build_force_estimate",
            "ForceErrorStats", "FORCE_SENSOR_DEFINITIONS"]
 
 #: ``sensing.force_source``: a wrist F/T sensor (exact force + white noise) or the joint-torque estimate
@@ -67,6 +67,19 @@ FORCE_SOURCES = ("wrist_ft", "joint_torque_estimate")
 #: stream of the counter-based generator for the joint-torque sensor noise (the scenario uses 1 and 2,
 #: the joint sensor 3)
 STREAM_TORQUE_SENSOR = 4
+
+
+def check_estimate_args(dt, observer_gain: float, cutoff_hz: Optional[float], pinv_damping: float) -> None:
+    """ValueError naming the first bad scalar argument of an estimate (this one and its deployable twin,
+    :class:`torch_hri.deploy.force_estimate.JointTorqueForceEstimateModule`)."""
+    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt: must be a finite number > 0, got {dt!r}")
+    if not (math.isfinite(observer_gain) and 0 < observer_gain * dt <= 1 + 1e-12):
+        raise ValueError(f"observer_gain: must lie in (0, 1/dt = {1 / dt:g}] 1/s, got {observer_gain}")
+    if cutoff_hz is not None and not (math.isfinite(cutoff_hz) and cutoff_hz > 0):
+        raise ValueError(f"cutoff_hz: must be > 0 or None, got {cutoff_hz}")
+    if not (math.isfinite(pinv_damping) and pinv_damping >= 0):
+        raise ValueError(f"pinv_damping: must be finite and >= 0, got {pinv_damping}")
 
 
 def offset_from_tcp_force(robot, q: Tensor, force: Sequence[float]) -> list[float]:
@@ -99,14 +112,7 @@ class JointTorqueForceEstimate:
                  observer_gain: float = 100.0, cutoff_hz: Optional[float] = None, pinv_damping: float = 1e-3,
                  torque_limit: Optional[Sequence[float] | Tensor] = None, seed: int = 0,
                  dtype: torch.dtype = torch.float64) -> None:
-        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt: must be a finite number > 0, got {dt!r}")
-        if not (math.isfinite(observer_gain) and 0 < observer_gain * dt <= 1 + 1e-12):
-            raise ValueError(f"observer_gain: must lie in (0, 1/dt = {1 / dt:g}] 1/s, got {observer_gain}")
-        if cutoff_hz is not None and not (math.isfinite(cutoff_hz) and cutoff_hz > 0):
-            raise ValueError(f"cutoff_hz: must be > 0 or None, got {cutoff_hz}")
-        if not (math.isfinite(pinv_damping) and pinv_damping >= 0):
-            raise ValueError(f"pinv_damping: must be finite and >= 0, got {pinv_damping}")
+        check_estimate_args(dt, observer_gain, cutoff_hz, pinv_damping)
         n = self.n_dof = int(robot.n_dof)
         self.robot, self.dt, self.dtype = robot, float(dt), dtype
         self.sigma = per_joint("tau_noise_std", tau_noise_std, n, dtype, sign="nonnegative")
