@@ -1,6 +1,6 @@
 # The double-loop demo on our UR5e (assets/ur5e.xml):
 #   torch-hri demo --robot assets/ur5e.xml --config configs/hri_demo_ur5e.yaml --out runs/demo_ur5e
-# The same sections and keys as configs/hri_demo.yaml; the inner loop's per-joint gains are null,
+# The same sections and keys as configs/hri_demo_ideal.yaml (the idealised demo); the inner loop's per-joint gains are null,
 # i.e. derived from the arm's model (torch_hri.inner.defaults). No per-joint number is UR5e-specific.
 # python -m eval.hri_demo --out DIR: the double loop of Fig. 1 on the simulated Panda.
 # Every key is a field of torch_hri.hri.double_loop.HRIDemoConfig; override with --set key=value.

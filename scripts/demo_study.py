@@ -33,21 +33,32 @@ def run_variant(out: Path, name: str, config: str | None, sets: list[str]) -> di
     """One demo run into out/name (reused when it finished before); its row, or the failure."""
     d = out / name
     res = d / "result.json"
-    if not res.exists():
-        cmd = [sys.executable, "-m", "eval.hri_demo", "--out", str(d), "--overwrite", *QUIET]
-        if config:
-            cmd += ["--config", config]
-        for s in sets:
-            cmd += ["--set", s]
+    cmd = [sys.executable, "-m", "eval.hri_demo", "--out", str(d), "--overwrite", *QUIET]
+    if config:
+        cmd += ["--config", config]
+    for s in sets:
+        cmd += ["--set", s]
+    stamp = out / f"{name}.argv.json"
+    # a finished run is reused only when it was made by this very command (else it is rerun)
+    if not (res.exists() and stamp.exists() and json.loads(stamp.read_text()) == cmd[1:]):
+        stamp.unlink(missing_ok=True)
         with open(out / f"{name}.log", "w") as log:
             rc = subprocess.run(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT).returncode
         if not res.exists():
             return {"name": name, "failed": True, "exit_code": rc}
+        stamp.write_text(json.dumps(cmd[1:]))
     return {"name": name, **row(json.loads(res.read_text()))}
 
 
-def seed_sets(seed: int) -> list[str]:
-    return [f"seed={seed}", f"plant.seed={seed}", f"sensing.seed={seed}"]
+def seed_sets(seed: int, config: str | None) -> list[str]:
+    """The --set values that make seed S everywhere: the sensors' seed only where sensing is on (else it is an
+    ignored key, an error)."""
+    sys.path.insert(0, str(ROOT))
+    from torch_hri.config import load_config
+    from torch_hri.hri.config import HRIDemoConfig
+
+    cfg = load_config(HRIDemoConfig, ROOT / (config or "configs/hri_demo.yaml"))
+    return [f"seed={seed}", f"plant.seed={seed}"] + ([f"sensing.seed={seed}"] if cfg.sensing.enabled else [])
 
 
 #: the noise study's variants: (name, config, --set values, the noise level as the table names it)
@@ -140,7 +151,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
     if a.study == "seeds":
-        jobs = [(f"seed_{s}", a.config, seed_sets(s) + a.extra) for s in a.seeds]
+        jobs = [(f"seed_{s}", a.config, seed_sets(s, a.config) + a.extra) for s in a.seeds]
         labels = {}
     else:
         jobs = [(n, c, COLLECT_ONLY + sets + a.extra) for n, c, sets, _ in NOISE_VARIANTS]

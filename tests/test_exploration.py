@@ -47,6 +47,7 @@ def test_multisine_rms_band_and_uncorrelated_axes():
 @pytest.mark.parametrize("bad, key", [("outer.explore_band_hz=[0,3]", "outer.explore_band_hz"),
                                       ("outer.explore_band_hz=[2,60]", "outer.explore_band_hz"),
                                       ("outer.explore_band_hz=[3,2]", "outer.explore_band_hz"),
+                                      ("outer.explore_band_hz=[1,1]", "outer.explore_band_hz"),
                                       ("outer.explore_components=0", "outer.explore_components"),
                                       ("outer.exploration=chirp", "outer.exploration"),
                                       ("outer.intercept=per_axis", "outer.intercept")])
@@ -54,3 +55,19 @@ def test_bad_exploration_keys_name_the_key(bad, key):
     cfg = apply_overrides(HRIDemoConfig(), ["outer.exploration=multisine", bad])
     with pytest.raises(ValueError, match=key.replace(".", r"\.")):
         validate_config(cfg)
+
+
+def test_the_force_noise_the_flags_assume_follows_the_source():
+    """The outer loop's honesty flags take the wrist sensor's noise as given, and the joint-torque estimate's as
+    nonzero and of unknown size (its error is bias and model mismatch, no std the learner knows)."""
+    from torch_hri.hri.outer_learning import claimed_force_noise
+    from torch_hri.outer.diagnostics import assess_bellman
+
+    cfg = HRIDemoConfig()
+    assert claimed_force_noise(cfg) == cfg.human.noise_std == 0.1
+    on = apply_overrides(cfg, ["sensing.enabled=true", "sensing.f_noise_std=0.05"])
+    assert claimed_force_noise(on) == pytest.approx(0.15)
+    jte = apply_overrides(cfg, ["sensing.enabled=true", "sensing.force_source=joint_torque_estimate"])
+    assert claimed_force_noise(jte) == math.inf
+    a = assess_bellman(8, 8, 1e-3, torch.zeros(1, 11), n=4, m=1, N=4, noise_std=math.inf, converged=True)
+    assert any("of unknown size" in w for w in a.warnings) and "noise_bias" in a.reasons

@@ -220,7 +220,8 @@ def test_demo_with_sensing_on(demo, tmp_path, capsys):
     and reports the per-step command metrics (the exact-sensor run has none). A bad sensing key is a one-line
     error naming it, before anything is written."""
     out = tmp_path / "sens"
-    sets = REDUCED + ["output.plots=false", "output.tensorboard=false"]
+    # Sec. 4.2's 11-48 Hz exploration: its held steps are what drive the command path's rate limiter here
+    sets = REDUCED + ["output.plots=false", "output.tensorboard=false", "outer.exploration=paper", "outer.explore_scale=1.0"]
     argv = ["--out", str(out), "--config", "configs/hri_demo_sensing.yaml"] + sum((["--set", s] for s in sets), [])
     assert run_cli(hri_demo.main, argv) == 0
     res = json.loads((out / "result.json").read_text())

@@ -107,15 +107,41 @@ def test_shipped_ur5e_config_is_the_robot_agnostic_default():
 
 @pytest.mark.slow
 def test_double_loop_demo_runs_on_the_ur5e_with_the_default_config(tmp_path, one_thread):
-    """The shipped demo config (Panda inner gains) with --robot: the gains are derived for the arm."""
+    """The shipped default demo (the joint-torque force estimate, sensing and the command path on) with --robot:
+    it runs on the UR5e, the estimate is that arm's, the inner gains are derived for it and the bounds hold."""
+    from torch_hri.cli import run_cli
+    from torch_hri.experiments import hri_demo
+
+    reduced = ["phases.collect=4", "phases.segment=2", "phases.learn=0", "phases.apply=0", "phases.replay=0",
+               "output.progress=false", "output.plots=false", "output.tensorboard=false"]
+    out = tmp_path / "demo"
+    argv = ["--robot", str(asset_path("ur5e.xml")), "--out", str(out)] + sum((["--set", s] for s in reduced), [])
+    assert run_cli(hri_demo.main, argv) in (0, 3)   # written; 4 s of data may leave an axis unreliable
+    r = _result(out)
+    assert r["summary"]["bounds_held"] and r["summary"]["joint_limit_violations"] == 0
+    assert r["force_sensor"]["source"] == "joint_torque_estimate" and max(r["force_sensor"]["error_rms_N"]) > 0.1
+    cfg = (out / "config.yaml").read_text()
+    assert "k_i: null" in cfg and "K2: null" in cfg
+
+
+#: the default demo's keys set back to the idealised demo's (configs/hri_demo_ideal.yaml), on the command line
+IDEAL_OVER_DEFAULT = ["outer.exploration=paper", "outer.explore_scale=1.0", "inner.nn_sigma=0.02"]
+
+
+@pytest.mark.slow
+def test_idealised_demo_learns_the_optimum_on_the_ur5e(tmp_path, one_thread):
+    """The idealised demo (Panda inner gains in the file) with --robot: the gains are derived for the arm, and on
+    clean data VI learns the law near the model optimum."""
     from torch_hri.cli import run_cli
     from torch_hri.experiments import hri_demo
 
     reduced = ["phases.collect=3", "phases.segment=1", "phases.learn=1", "phases.apply=1", "output.progress=false",
                "output.plots=false", "output.tensorboard=false", "outer.method=vi", "human.noise_std=0.0"]
     out = tmp_path / "demo"
-    argv = ["--robot", str(asset_path("ur5e.xml")), "--out", str(out), "--config", "configs/hri_demo_ideal.yaml"]
-    argv += sum((["--set", s] for s in reduced), [])
+    argv = ["--robot", str(asset_path("ur5e.xml")), "--out", str(out)] + sum((["--set", s] for s in reduced), [])
+    argv += ["--set", "sensing.enabled=false", "--set", "sensing.force_source=wrist_ft"]
+    for s in IDEAL_OVER_DEFAULT:
+        argv += ["--set", s]
     assert run_cli(hri_demo.main, argv) == 0
     r = _result(out)
     assert r["summary"]["bounds_held"] and r["summary"]["joint_limit_violations"] == 0

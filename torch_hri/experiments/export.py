@@ -82,6 +82,9 @@ def build_modules(cfg: HRIDemoConfig, checkpoint: str | Path | None = None, dtyp
         law = f"learned law and network weights of {checkpoint}"
     plant = MujocoPlant(1, perturbation=cfg.plant.perturbation(), seed=cfg.plant.seed, kinematics=panda)
     validate_config(cfg, plant.dt)
+    if cfg.sensing.enabled and cfg.sensing.force_source == "joint_torque_estimate" and cfg.sensing.bias_calibration:
+        raise ValueError("sensing.bias_calibration: the exported controller does not carry the calibration (its fit "
+                         "needs the no-contact holds before the run); export with sensing.bias_calibration=false")
     sensor, command, _ = command_path(cfg.sensing, plant, 7)  # (None, None) unless sensing.enabled
     pm = PandaModule(panda)
     # None unless sensing.force_source = joint_torque_estimate; on the controller's PandaModule, as the demo's

@@ -177,6 +177,8 @@ def build_result(res: DoubleLoopResult, cfg: HRIDemoConfig, wall_s: float) -> di
         "joint_limit_violations": m["joint_limit_violations"], "min_joint_limit_margin_rad": m["min_joint_limit_margin_rad"],
         "torque_saturation_fraction": m["torque_saturation_fraction"], "finite": m["finite"],
         "sim_time_s": res.timing["sim_s"], "loop_wall_s": res.timing["loop_s"], "run_time_s": wall_s,
+        # the no-contact bias calibration before the run (sensing.bias_calibration), not in sim_time_s
+        "calibration_sim_s": res.timing.get("calibration_sim_s", 0.0),
     }
     out["max_abs_torque"] = m["max_abs_torque"]
     if all(k in res.logs for k in ("z1", "k_a", "k_b", "t")):
@@ -184,6 +186,7 @@ def build_result(res: DoubleLoopResult, cfg: HRIDemoConfig, wall_s: float) -> di
     out["sensing"] = {"enabled": cfg.sensing.enabled}
     out["force_sensor"] = m["force_sensor"]  # the raw measured force against F_true, collect phase
     out["exploration_rms_N"] = m["exploration_rms_N"]
+    out["exploration_peak_N"] = m.get("exploration_peak_N")
     if "command" in m:
         out["sensing"]["command"] = m["command"]
     out["definitions"] = {
@@ -202,6 +205,7 @@ def build_result(res: DoubleLoopResult, cfg: HRIDemoConfig, wall_s: float) -> di
         "force_sensor": FORCE_SENSOR_DEFINITIONS,
         "exploration_rms_N": "per axis [x, y, z], rms over the collect phase of the exploration force e_k added to "
                              "the behaviour law (N)",
+        "exploration_peak_N": "per axis [x, y, z], max |e_k| over the collect phase (N): what a person feels at most",
         "sensing.command": {**COMMAND_METRIC_DEFINITIONS,
                             "max_applied_torque_rate": "per joint max over samples of |tau_k - tau_(k-1)| / dt of "
                                                        "the torque applied to the plant, after the command path (N m/s)"},

@@ -94,7 +94,7 @@ class OuterLoopConfig:
     # "paper" — Sec. 4.2's e_k = Σ_{ω=1}^{10} (scale/ω) sin(kω), k the outer sample index: ω = 1..10 rad per
     # sample puts nearly all of it at 11-48 Hz (at h = 10 ms), where the inner loop, the command path and a
     # force estimate no longer act like the 4-state model; "multisine" — explore_components sines, log-spaced
-    # over explore_band_hz, Schroeder phases (low crest factor), rms = explore_scale
+    # over explore_band_hz, Schroeder's phases (crest factor about 2.7 on log-spaced lines), rms = explore_scale
     exploration: str = "paper"
     explore_scale: float = 1.0  # N: paper: the amplitude scale of the 1/ω series; multisine: its rms
     explore_band_hz: list[float] = dataclasses.field(default_factory=lambda: [0.3, 6.0])  # Hz, multisine only
@@ -239,7 +239,8 @@ class DemoSensingConfig(SensingSection):
             raise ValueError(f"{prefix}.force_source: expected one of {list(FORCE_SOURCES)}, got {self.force_source!r}")
         if self.force_source == "joint_torque_estimate" and not self.enabled:
             raise ValueError(f"{prefix}.force_source: 'joint_torque_estimate' needs {prefix}.enabled = true (it "
-                             f"reads the measured q, qd and the torque the command path applies)")
+                             f"reads the measured q, qd and the torque the command path applies); to switch sensing "
+                             f"off also set {prefix}.force_source=wrist_ft (or run configs/hri_demo_ideal.yaml)")
         for key in ("tau_noise_std", "tau_resolution"):
             v = getattr(self, key)
             vals = [v] if not isinstance(v, list) else v
@@ -367,8 +368,9 @@ def validate_config(cfg: HRIDemoConfig, dt: float = 1e-3) -> None:
         band = o.explore_band_hz
         nyq = 0.5 / o.h
         if not (isinstance(band, list) and len(band) == 2 and all(math.isfinite(b) for b in band)
-                and 0 < band[0] <= band[1] < nyq):
-            _bad("outer.explore_band_hz", f"expected [low, high] Hz with 0 < low <= high < {nyq:g} (the outer "
+                and 0 < band[0] < band[1] < nyq):
+            # low == high would put every sine on one frequency, where Schroeder's phases cancel them
+            _bad("outer.explore_band_hz", f"expected [low, high] Hz with 0 < low < high < {nyq:g} (the outer "
                                           f"loop's Nyquist frequency), got {band}")
         if not (isinstance(o.explore_components, int) and 1 <= o.explore_components <= 1000):
             _bad("outer.explore_components", f"expected an integer in [1, 1000], got {o.explore_components!r}")

@@ -118,6 +118,7 @@ class DoubleLoop:
         self.force_estimate = build_force_estimate(cfg.sensing, self.panda, plant)
         # sensing.bias_calibration: the estimate's pose-dependent bias, fitted before the run (torch_hri.hri.calibration)
         self.force_bias: Optional[ForceBias] = None
+        self.calibration_wall_s = 0.0
         self.scenario = DemoScenario(cfg, self.dt)
         self.schedule = PhaseSchedule.from_config(cfg, self.dt)
         self.learned: Optional[LearnedLaw] = None
@@ -145,9 +146,11 @@ class DoubleLoop:
         if replay is not None:  # replay hook (torch_hri.hri.replay): its episodes only, all in the apply phase
             sch = dataclasses.replace(sch, n_collect=0, n_learn=0, n_apply=len(replay.s0) * sch.n_segment)
         panda, plant, adm, scen = self.panda, self.plant, self.admittance, self.scenario
-        if (replay is None and self.force_estimate is not None and cfg.sensing.bias_calibration
-                and self.force_bias is None):
-            self.force_bias = self._calibrate_force_bias()  # nothing touching yet; a replay reuses it
+        if self.force_estimate is not None and cfg.sensing.bias_calibration and self.force_bias is None:
+            # nothing touching yet; a replay after the run reuses the run's fit, one on a fresh loop makes its own
+            t_cal = time.perf_counter()
+            self.force_bias = self._calibrate_force_bias()
+            self.calibration_wall_s = time.perf_counter() - t_cal
         Qm = torch.tensor([[o.Q1, 0.0, 0.0], [0.0, o.Q2, -o.Q2 * o.G1], [0.0, -o.G1 * o.Q2, o.G1 ** 2 * o.Q2]],
                           dtype=torch.float64)
         st = plant.reset(panda.q_home[None].to(torch.float64), torch.zeros(1, panda.n_dof, dtype=torch.float64))
@@ -278,16 +281,19 @@ class DoubleLoop:
             metrics["force_sensor"]["calibration"] = self.force_bias.summary()
             metrics["force_sensor"]["corrected"] = corrected_error.summary()
         n_explore = sum(1 for p in outer["phase"] if p == 0)  # the collect phase's outer samples, k = 0, 1, ...
-        metrics["exploration_rms_N"] = (None if not n_explore else  # per axis over the collect phase's samples
-                                        torch.stack([scen.exploration(j) for j in range(n_explore)]).pow(2).mean(0).sqrt().tolist())
+        e_all = torch.stack([scen.exploration(j) for j in range(n_explore)]) if n_explore else None
+        metrics["exploration_rms_N"] = None if e_all is None else e_all.pow(2).mean(0).sqrt().tolist()  # per axis
+        metrics["exploration_peak_N"] = None if e_all is None else e_all.abs().amax(0).tolist()
         if self.command is not None:  # the command stream the robot's interface receives, judged per step
             log = SimpleNamespace(**{k: torch.stack(v) for k, v in command_log.items()})
             metrics["command"] = command_metrics(log, dt, self.command_limits)
             # what the motors got: the limiter's promise, |Δτ| ≤ ρ dt (the first sample has no predecessor)
             metrics["command"]["max_applied_torque_rate"] = (
                 (log.tau_applied[1:] - log.tau_applied[:-1]).abs().reshape(-1, panda.n_dof).amax(0) / dt).tolist()
+        cal = self.force_bias.duration_s if self.force_bias is not None and replay is None else 0.0
         return DoubleLoopResult(L, self.learned, metrics,
-                                {"loop_s": wall, "solve_s": t_solve, "sim_s": sch.total * dt, "steps": sch.total})
+                                {"loop_s": wall, "solve_s": t_solve, "sim_s": sch.total * dt, "steps": sch.total,
+                                 "calibration_sim_s": cal, "calibration_wall_s": self.calibration_wall_s if cal else 0.0})
 
     def _calibrate_force_bias(self) -> ForceBias:
         """Hold the TCP at the calibration poses with nothing touching and fit the estimate's bias

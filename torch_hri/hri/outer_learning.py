@@ -122,6 +122,6 @@ def learn_interaction_law(u: torch.Tensor, y: torch.Tensor, cfg: HRIDemoConfig,
     Theta = theta_matrix(model.A, model.B, model.C, o.N)
     met = identifiable_metrics(res.Pbar, res.L, dare.P, dare.K, Theta, maps, n_test=512,
                                generator=torch.Generator().manual_seed(cfg.seed))
-    verdict = assess_result(res, met.K_rec, n=4, noise_std=cfg.human.noise_std, K_rel_err=met.K_rel_err,
+    verdict = assess_result(res, met.K_rec, n=4, noise_std=claimed_force_noise(cfg), K_rel_err=met.K_rel_err,
                             prefixes=[f"axis {ax}: " for ax in AXES])
     return LearnedLaw(res, dare, met, g, solve_time, n_windows, verdict)

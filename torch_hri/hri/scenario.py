@@ -68,7 +68,7 @@ class DemoScenario:
         inputs share no frequency and are uncorrelated over a long record: an error of the force estimate that
         one axis's motion causes on another (a joint-space error seen through the Jacobian) is then not
         correlated with that axis's own input. Per axis e_k = c Σ_j sin(2π f_j k h − π j(j−1)/n) (Schroeder's
-        phases keep the peak near the rms), c = scale·√(2/n): the rms over a long record is ``explore_scale``."""
+        phases; on log-spaced lines the crest factor is still about 2.7), c = scale·√(2/n): the rms over a long record is ``explore_scale``."""
         o = self.cfg.outer
         if o.exploration == "multisine":
             n = o.explore_components

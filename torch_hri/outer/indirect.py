@@ -189,7 +189,9 @@ def identify_window_model(u: torch.Tensor, y: torch.Tensor, N: int, *, estimator
             constant bias of a measured input the data do not show; ``"episode"``: one c per episode. The constant
             is partialled out of the outputs, the regressors and the instruments alike (Frisch–Waugh; for 2SLS an
             exogenous constant in both the regressors and the instruments), so A_w is the slope of the affine
-            fit; the residuals and standard errors are those of the centred data.
+            fit; the residuals and standard errors are those of the centred data (σ̂ with the constants' degrees of
+            freedom taken off). Centring within an episode uses that episode's later samples too, so with
+            ``"episode"`` the instruments are only approximately exogenous (a bias of order 1/samples per episode).
 
     Raises:
         RankError: if the regression has numerical rank below r (too little excitation, e.g. a single
@@ -264,7 +266,8 @@ def identify_window_model(u: torch.Tensor, y: torch.Tensor, N: int, *, estimator
         A_i = (basis @ beta).transpose(-1, -2)                               # (b, p, li)
         eps_res = Y - Z @ A_i.transpose(-1, -2)[:, None]                     # (b, E, Ke, p)
         res = torch.linalg.vector_norm(eps_res, dim=(1, 2, 3)) / torch.linalg.vector_norm(Y, dim=(1, 2, 3)).clamp_min(1e-300)
-        res_std = (eps_res.pow(2).sum((1, 2)) / max(K - r, 1)).sqrt()
+        n_const = 0 if intercept == "none" else (1 if intercept == "global" else E)  # constants partialled out
+        res_std = (eps_res.pow(2).sum((1, 2)) / max(K - r - n_const, 1)).sqrt()
         # sandwich covariance of vec(beta): δβ_{a,i} = Σ_k ι_{k,a} ε_{k,i} / s_a; the equation error is MA(N_i)
         # in the noise and the instruments predate it, so the scores are MA(N_i) within an episode
         iota = (Ur if Ws is None else Ws @ Ur).reshape(b1 - b0, E, Ke, r)

@@ -180,6 +180,11 @@ FORCE_SENSOR_DEFINITIONS = {
                     "F_true = F_env + F_h at the TCP, before any filtering the outer loop applies (N)",
     "error_std_N": "per axis, standard deviation of that error over the same samples (N)",
     "error_rms_N": "per axis, root mean square of that error (N)",
+    "calibration": "only with sensing.bias_calibration: the no-contact fit e(dx) = offset_N + gain_N_per_m dx of the "
+                   "estimate's reading at the held TCP offsets poses_m, its rms residual per axis and its duration "
+                   "(torch_hri.hri.calibration)",
+    "corrected": "only with sensing.bias_calibration: error_mean_N / error_std_N / error_rms_N of the corrected "
+                 "force, what the outer loop and the controller use",
 }
 
 

@@ -244,7 +244,8 @@ class MujocoPlant:
         friction-loss force MuJoCo applied to each arm dof (its constraint force) minus the added damping
         ``extra_damping ⊙ q̇`` at the new velocity (damping is implicit in ``implicitfast``). A link-side joint-torque
         sensor, which sits after the drive's friction (libfranka's ``tau_J`` is the "measured link-side joint
-        torque"), reads τ_applied + joint_losses(); zeros after a reset. Raises RuntimeError on the batched
+        torque"), reads τ_applied + joint_losses(); zeros after a reset. With ``step(n_steps > 1)`` it is the last
+        substep's. Raises RuntimeError on the batched
         ``mujoco.rollout`` path, whose per-thread data do not keep each robot's constraint forces."""
         self._check_open("joint_losses")
         if self._use_rollout:
