@@ -46,6 +46,12 @@ def test_reduced_demo_writes_everything(demo):
     assert "![fig16_interaction_force.png](fig16_interaction_force.png)" in report
     assert set(res["phases"]) == {"collect", "learn", "apply"}
     assert res["summary"]["finite"] and res["summary"]["sim_time_s"] == pytest.approx(5.0)
+    sm = res["summary"]
+    # the loop's own time: its steps, without setup, the solve or the report (so below the whole run's)
+    assert 0 < sm["loop_wall_s"] < sm["run_time_s"]
+    assert sm["realtime_factor"] == pytest.approx(sm["sim_time_s"] / sm["loop_wall_s"])
+    assert 0 < sm["step_us"]["p50"] <= sm["step_us"]["p99"]
+    assert 0.2 * sm["loop_wall_s"] < sm["step_us"]["p50"] * 1e-6 * 5000 < 1.5 * sm["loop_wall_s"]
     for key in ("impedance", "K_learned", "K_model", "K_rel_err", "opfb", "config"):
         assert key in res
     assert all(res["opfb"]["converged"])

@@ -176,7 +176,9 @@ def build_result(res: DoubleLoopResult, cfg: HRIDemoConfig, wall_s: float) -> di
         "bounds_held": m["bounds_held"], "min_margin_rad": m["min_margin_rad"],
         "joint_limit_violations": m["joint_limit_violations"], "min_joint_limit_margin_rad": m["min_joint_limit_margin_rad"],
         "torque_saturation_fraction": m["torque_saturation_fraction"], "finite": m["finite"],
-        "sim_time_s": res.timing["sim_s"], "loop_wall_s": res.timing["loop_s"], "run_time_s": wall_s,
+        "sim_time_s": res.timing["sim_s"], "loop_wall_s": res.timing["steps_s"], "run_time_s": wall_s,
+        "realtime_factor": res.timing["sim_s"] / res.timing["steps_s"] if res.timing["steps_s"] > 0 else None,
+        "step_us": res.timing["step_us"],
         # the no-contact bias calibration before the run (sensing.bias_calibration), not in sim_time_s
         "calibration_sim_s": res.timing.get("calibration_sim_s", 0.0),
     }
@@ -202,6 +204,10 @@ def build_result(res: DoubleLoopResult, cfg: HRIDemoConfig, wall_s: float) -> di
         "bound_fraction": "z1/k_b where z1 >= 0, z1/k_a where z1 < 0 (inside the barrier: |fraction| < 1); max of "
                           "|fraction| over the logged samples and joints, its joint (1-based), side and time",
         "joint_error": "z1 = q - q_r (rad); tcp_tracking_error: |x - x_r| (m)",
+        "summary.loop_wall_s": "wall time of the 1 kHz loop's steps, first to last, without setup, the phase-2 solve, "
+                               "the replays, plots or the report (s)",
+        "summary.realtime_factor": "sim_time_s / loop_wall_s (> 1: faster than real time)",
+        "summary.step_us": "p50 and p99 over the steps of the wall time of one whole 1 ms step (us)",
         "force_sensor": FORCE_SENSOR_DEFINITIONS,
         "exploration_rms_N": "per axis [x, y, z], rms over the collect phase of the exploration force e_k added to "
                              "the behaviour law (N)",
@@ -244,6 +250,9 @@ def summary_table(result: dict) -> str:
     rows += ["", f"bounds held: {s['bounds_held']}, min margin {s['min_margin_rad']:.4f} rad, joint-limit violations "
              f"{s['joint_limit_violations']}, torque saturation {s['torque_saturation_fraction']:.4f}, "
              f"{s['sim_time_s']:.1f} s simulated in {s['run_time_s']:.1f} s wall"]
+    if s.get("realtime_factor"):
+        rows[-1] += (f"; the 1 kHz loop {s['loop_wall_s']:.1f} s, {s['realtime_factor']:.2f}× real time, step p50 "
+                     f"{s['step_us']['p50']:.0f} µs, p99 {s['step_us']['p99']:.0f} µs")
     return "\n".join(rows)
 
 

@@ -186,12 +186,15 @@ class DoubleLoop:
             return p - p_home, (J6[..., :3, :] @ qd[..., None])[..., 0]
 
         t_start = time.perf_counter()
+        step_s = [0.0] * sch.total  # wall time of each whole 1 ms step, the phase-2 solve taken out
         with torch.no_grad():  # MuJoCo is not differentiable: no graph is needed in the closed loop
             for k in it:
+                t_step = time.perf_counter()
                 phase = sch.phase(k)
                 if k == sch.n_collect and replay is None:  # end of collection: learn (phase 2) on the recorded episodes
                     episodes.end_episode()
                     t_solve = self._learn(episodes, writer, on_learned)
+                    t_step += t_solve
                 if k == sch.n_collect + sch.n_learn and self.learned is not None and replay is None:
                     # an axis whose solve did not converge keeps the behaviour law (reported, not hidden)
                     ok = self.learned.result.converged & torch.isfinite(self.learned.result.L).flatten(1).all(-1)
@@ -268,6 +271,7 @@ class DoubleLoop:
                     self.force_estimate.sense_torque(tau_plant, plant.joint_losses())
                 self.controller.adapt(diag, dt)
                 s = scen.advance(s)
+                step_s[k] = time.perf_counter() - t_step
         if self.learned is None and replay is None:  # no learn/apply phase configured: learn on what was collected
             episodes.end_episode()
             t_solve = self._learn(episodes, writer, on_learned)
@@ -291,8 +295,11 @@ class DoubleLoop:
             metrics["command"]["max_applied_torque_rate"] = (
                 (log.tau_applied[1:] - log.tau_applied[:-1]).abs().reshape(-1, panda.n_dof).amax(0) / dt).tolist()
         cal = self.force_bias.duration_s if self.force_bias is not None and replay is None else 0.0
+        step_us = sorted(v * 1e6 for v in step_s)
+        pct = lambda q: step_us[min(len(step_us) - 1, int(q * len(step_us)))] if step_us else None  # noqa: E731
         return DoubleLoopResult(L, self.learned, metrics,
                                 {"loop_s": wall, "solve_s": t_solve, "sim_s": sch.total * dt, "steps": sch.total,
+                                 "steps_s": sum(step_s), "step_us": {"p50": pct(0.5), "p99": pct(0.99)},
                                  "calibration_sim_s": cal, "calibration_wall_s": self.calibration_wall_s if cal else 0.0})
 
     def _calibrate_force_bias(self) -> ForceBias:
