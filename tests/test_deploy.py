@@ -215,10 +215,18 @@ def _reference_parts(cfg, panda, L=None):
     return adm, ctrl, sat, p_home, ik, DeployedDoubleLoop(cfg).exo
 
 
-def _reference_run(cfg, panda, inputs, L=None, explore_scale=0.0):
-    """The demo's own eager objects stepped exactly as DoubleLoop.run steps them (apply-phase rules)."""
+def _reference_run(cfg, panda, inputs, L=None, explore_scale=0.0, est=None, forces=None):
+    """The demo's own eager objects stepped exactly as DoubleLoop.run steps them (apply-phase rules). With a
+    joint-torque estimate ``est``: the sensing section's sensor on the true (q, q̇, F), the estimate replacing F
+    (each appended to ``forces``), and after the saturation the command path, then the estimate's torque sensors
+    on the applied torque; the returned τ is then the applied one."""
     o, dt = cfg.outer, 1e-3
     adm, ctrl, sat, p_home, ik, exo = _reference_parts(cfg, panda, L)
+    if est is not None:
+        sensor, command = _sensing_parts(panda)
+        for part in (sensor, command):
+            part.reset([1])
+        est.reset()
     x_r = torch.zeros(1, 3, dtype=D)
     xd_r, u = torch.zeros_like(x_r), torch.zeros_like(x_r)
     n_hold, n_seg = round(o.h / dt), round(cfg.phases.segment / dt)
@@ -227,6 +235,10 @@ def _reference_run(cfg, panda, inputs, L=None, explore_scale=0.0):
         if k % n_seg == 0 and k > 0:
             adm.reset_history()
         s = exo(torch.tensor(k))
+        if est is not None:
+            q, qd, F = sensor(q, qd, F)
+            F = est(q, qd)
+            forces.append(F)
         if k % n_hold == 0:
             if o.output == "reference":
                 y = torch.stack([xd_r, x_r, s[..., 0]], -1)
@@ -240,7 +252,11 @@ def _reference_run(cfg, panda, inputs, L=None, explore_scale=0.0):
         x_r, xd_r, xdd_r = adm.admittance.step(x_r, xd_r, F, u, dt)
         q_r, qd_r, qdd_r = ik.step(p_home + x_r_k, xd_r_k, xdd_r, dt)
         tau_cmd, diag = ctrl(q, qd, q_r, qd_r, qdd_r, F)
-        taus.append(sat(tau_cmd)[0])
+        tau = sat(tau_cmd)[0]
+        if est is not None:
+            _, tau, _ = command(tau, qd)
+            est.sense_torque(tau)
+        taus.append(tau)
         ctrl.adapt(diag, dt)
     return torch.cat(taus)
 
@@ -559,43 +575,9 @@ def _sensed_loop(cfg, panda, est=None, seed=0):
 
 
 def _reference_run_sensed(cfg, panda, inputs, est):
-    """The demo's own eager objects with sensing on, stepped in DoubleLoop.run's order (apply-phase rules): the
-    sensor on the true (q, q̇, F), the joint-torque estimate replacing F, outer loop, IK, controller, saturation,
-    the command path, then the estimate's torque sensors on the applied torque, then the adaptation."""
-    o, dt = cfg.outer, 1e-3
-    adm, ctrl, sat, p_home, ik, exo = _reference_parts(cfg, panda)
-    sensor, command = _sensing_parts(panda)
-    for part in (sensor, command):
-        part.reset([1])
-    est.reset()
-    x_r = torch.zeros(1, 3, dtype=D)
-    xd_r, u = torch.zeros_like(x_r), torch.zeros_like(x_r)
-    n_hold, n_seg = round(o.h / dt), round(cfg.phases.segment / dt)
-    taus, forces = [], []
-    for k, (q, qd, F, _) in enumerate(inputs):
-        if k % n_seg == 0 and k > 0:
-            adm.reset_history()
-        s = exo(torch.tensor(k))
-        q, qd, F = sensor(q, qd, F)
-        F = est(q, qd)
-        forces.append(F)
-        if k % n_hold == 0:
-            if o.output == "reference":
-                y = torch.stack([xd_r, x_r, s[..., 0]], -1)
-            else:
-                p, _, J6 = panda.fk_jacobian(q)
-                y = torch.stack([(J6[..., :3, :] @ qd[..., None])[..., 0], p - p_home, s[..., 0]], -1)
-            u = adm.outer_step(y, torch.zeros(1, 3, dtype=D))
-        x_r_k, xd_r_k = x_r, xd_r
-        x_r, xd_r, xdd_r = adm.admittance.step(x_r, xd_r, F, u, dt)
-        q_r, qd_r, qdd_r = ik.step(p_home + x_r_k, xd_r_k, xdd_r, dt)
-        tau_cmd, diag = ctrl(q, qd, q_r, qd_r, qdd_r, F)
-        tau, _ = sat(tau_cmd)
-        _, tau_plant, _ = command(tau, qd)
-        est.sense_torque(tau_plant)
-        taus.append(tau_plant)
-        ctrl.adapt(diag, dt)
-    return torch.cat(taus), torch.cat(forces)
+    """:func:`_reference_run` with sensing on and the joint-torque estimate: (τ applied, the estimates F̂)."""
+    forces = []
+    return _reference_run(cfg, panda, inputs, est=est, forces=forces), torch.cat(forces)
 
 
 @pytest.mark.parametrize("output", ["reference", "measured"])
@@ -650,11 +632,11 @@ def test_build_modules_puts_the_force_estimate_inside_and_says_so():
     cfg = _small_cfg()
     cfg.sensing.enabled = True
     _, ctrl, _, _, _, _ = export_cli.build_modules(cfg)
-    assert ctrl.force_estimate is None and not export_cli._force_estimated(cfg)
+    assert ctrl.force_estimate is None and not cfg.sensing.estimates_force
     cfg.sensing.force_source = "joint_torque_estimate"
     cfg2, ctrl, _, _, _, _ = export_cli.build_modules(cfg)
     fe = ctrl.force_estimate
-    assert isinstance(fe, JointTorqueForceEstimateModule) and export_cli._force_estimated(cfg2)
+    assert isinstance(fe, JointTorqueForceEstimateModule) and cfg2.sensing.estimates_force
     assert fe.panda is ctrl.panda  # the controller's nominal model
     from torch_hri.sim.mujoco_plant import MujocoPlant
 

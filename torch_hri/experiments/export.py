@@ -82,7 +82,7 @@ def build_modules(cfg: HRIDemoConfig, checkpoint: str | Path | None = None, dtyp
         law = f"learned law and network weights of {checkpoint}"
     plant = MujocoPlant(1, perturbation=cfg.plant.perturbation(), seed=cfg.plant.seed, kinematics=panda)
     validate_config(cfg, plant.dt)
-    if cfg.sensing.enabled and cfg.sensing.force_source == "joint_torque_estimate" and cfg.sensing.bias_calibration:
+    if cfg.sensing.estimates_force and cfg.sensing.bias_calibration:
         raise ValueError("sensing.bias_calibration: the exported controller does not carry the calibration (its fit "
                          "needs the no-contact holds before the run); export with sensing.bias_calibration=false")
     sensor, command, _ = command_path(cfg.sensing, plant, 7)  # (None, None) unless sensing.enabled
@@ -95,11 +95,6 @@ def build_modules(cfg: HRIDemoConfig, checkpoint: str | Path | None = None, dtyp
     ctrl.to(dtype)
     scen.to(dtype)
     return cfg, ctrl, scen, plant.models[0], plant.xml, law
-
-
-def _force_estimated(cfg: HRIDemoConfig) -> bool:
-    """Whether the exported controller estimates the TCP force itself (the rule of ``build_force_estimate``)."""
-    return bool(cfg.sensing.enabled and cfg.sensing.force_source == "joint_torque_estimate")
 
 
 def load_aoti(path: str | Path):
@@ -163,7 +158,7 @@ def export_dir(out: Path, cfg: HRIDemoConfig, checkpoint=None, dtype_name: str =
         torch._inductor.aoti_compile_and_package(ep, package_path=str(out / AOTI_FILE))
         checks["aoti_vs_eager_max_abs_tau"] = float(np.abs(_feed(load_aoti(out / AOTI_FILE), inputs) - tau_eager).max())
     panda = ctrl.panda
-    estimated = _force_estimated(cfg)
+    estimated = cfg.sensing.estimates_force
     meta = {
         "format": META_FORMAT,
         "dt": float(model.opt.timestep),

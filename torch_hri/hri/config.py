@@ -212,6 +212,11 @@ class DemoSensingConfig(SensingSection):
     bias_calibration: bool = False
     calibration_offset: float = 0.02  # m
 
+    @property
+    def estimates_force(self) -> bool:
+        """True when the measured TCP force is the joint-torque estimate (it needs sensing on)."""
+        return self.enabled and self.force_source == "joint_torque_estimate"
+
     def ignored_keys(self) -> list[tuple[str, tuple[str, ...], str]]:
         """:meth:`SensingSection.ignored_keys` plus the force-source rules: the torque-sensor keys are
         unused with ``wrist_ft``, ``f_noise_std`` with ``joint_torque_estimate`` (the noise comes from the
@@ -296,7 +301,7 @@ class HRIDemoConfig:
     def ignored_keys(self) -> list[tuple[str, tuple[str, ...], str]]:
         """``human.noise_std`` (white noise on a wrist sensor's reading) is unused when the force comes from the
         joint-torque estimate, whose noise is the torque sensors' (:func:`torch_hri.config.check_ignored_keys`)."""
-        if self.sensing.enabled and self.sensing.force_source == "joint_torque_estimate":
+        if self.sensing.estimates_force:
             return [("human.noise_std", ("sensing.force_source",),
                      "sensing.force_source is 'joint_torque_estimate' (the force noise comes from the torque sensors)")]
         return []
@@ -394,7 +399,7 @@ def validate_config(cfg: HRIDemoConfig, dt: float = 1e-3) -> None:
     if len(cfg.inner.nn_scale) != 4 or min(cfg.inner.nn_scale) <= 0:
         _bad("inner.nn_scale", f"expected 4 values > 0 (q, q̇, α, α̇), got {cfg.inner.nn_scale}")
     cfg.sensing.validate("sensing")
-    if cfg.sensing.enabled and cfg.sensing.force_source == "joint_torque_estimate" and cfg.sensing.observer_gain * dt > 1 + 1e-12:
+    if cfg.sensing.estimates_force and cfg.sensing.observer_gain * dt > 1 + 1e-12:
         _bad("sensing.observer_gain", f"must be at most 1/dt = {1 / dt:g} 1/s (the observer's gain per sample is "
                                       f"K_O dt <= 1), got {cfg.sensing.observer_gain}")
     if cfg.output.log_every < 1 or cfg.output.tb_every < 1:

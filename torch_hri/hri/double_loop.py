@@ -260,15 +260,11 @@ class DoubleLoop:
                         logs[name].append(v)
                 if writer is not None and k % cfg.output.tb_every == 0:
                     self._log_step(writer, k, diag, F_meas, u, x - x_r_k)
+                qd_true = st.qd
+                st, sent, tau_plant, clipped = self._actuate(tau, qd, F_true)
                 if self.command is not None:
-                    sent, tau_plant, clipped = self.command(tau, qd)
-                    for name, v in (("tau_cmd", sent), ("qd", st.qd), ("rate_clipped", clipped), ("tau_applied", tau_plant)):
+                    for name, v in (("tau_cmd", sent), ("qd", qd_true), ("rate_clipped", clipped), ("tau_applied", tau_plant)):
                         command_log[name].append(v)
-                else:
-                    tau_plant = tau
-                st = plant.step(tau_plant, F_true)
-                if self.force_estimate is not None:  # force hook: the link-side torque sensors read what the links got
-                    self.force_estimate.sense_torque(tau_plant, plant.joint_losses())
                 self.controller.adapt(diag, dt)
                 s = scen.advance(s)
                 step_s[k] = time.perf_counter() - t_step
@@ -302,6 +298,16 @@ class DoubleLoop:
                                  "steps_s": sum(step_s), "step_us": {"p50": pct(0.5), "p99": pct(0.99)},
                                  "calibration_sim_s": cal, "calibration_wall_s": self.calibration_wall_s if cal else 0.0})
 
+    def _actuate(self, tau: torch.Tensor, qd_m: torch.Tensor, wrench: torch.Tensor | None = None):
+        """The saturated torque (1, n) through the command path (if any, on the measured q̇) to the plant, under the
+        TCP ``wrench``; then the estimate's link-side torque sensors read what the links got. Returns (plant state,
+        sent, applied, rate_clipped), the last None without a command path."""
+        sent, applied, clipped = self.command(tau, qd_m) if self.command is not None else (tau, tau, None)
+        st = self.plant.step(applied, wrench)
+        if self.force_estimate is not None:
+            self.force_estimate.sense_torque(applied, self.plant.joint_losses())
+        return st, sent, applied, clipped
+
     def _calibrate_force_bias(self) -> ForceBias:
         """Hold the TCP at the calibration poses with nothing touching and fit the estimate's bias
         (:mod:`torch_hri.hri.calibration`); the same inner loop, sensors and command path as :meth:`run`, which
@@ -331,10 +337,7 @@ class DoubleLoop:
                 if not bool(diag.inside.all()):
                     raise RuntimeError(f"force-bias calibration, t = {k * self.dt:.3f} s: the tracking error left "
                                        f"the ABLF barrier; lower sensing.calibration_offset")
-                tau, _ = self.saturation(tau_cmd)
-                tau_plant = self.command(tau, qd)[1] if self.command is not None else tau
-                st = plant.step(tau_plant)
-                self.force_estimate.sense_torque(tau_plant, plant.joint_losses())
+                st = self._actuate(self.saturation(tau_cmd)[0], qd)[0]
                 self.controller.adapt(diag, self.dt)
         F_all, x_all = torch.stack(F_log), torch.stack(x_log)
         F_p = torch.stack([F_all[a:b].mean(0) for a, b in windows])

@@ -81,7 +81,7 @@ def claimed_force_noise(cfg: HRIDemoConfig) -> float:
     sensing section's ``f_noise_std`` with sensing on); the joint-torque estimate is never noise-free and its
     error (bias, model mismatch, noise) has no size the learner knows: inf."""
     s = cfg.sensing
-    if s.enabled and s.force_source == "joint_torque_estimate":
+    if s.estimates_force:
         return math.inf
     f = s.f_noise_std if s.enabled else 0.0
     return cfg.human.noise_std + (max(f) if isinstance(f, (list, tuple)) else float(f))

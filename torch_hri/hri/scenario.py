@@ -41,12 +41,24 @@ class DemoScenario:
         self.generator = torch.Generator().manual_seed(cfg.seed)
         # with the joint-torque estimate the force noise is the torque sensors' (torch_hri.sim.force_estimate):
         # the human's wrist-sensor noise is then off (human.noise_std is an ignored key)
-        estimate = cfg.sensing.enabled and cfg.sensing.force_source == "joint_torque_estimate"
+        estimate = cfg.sensing.estimates_force
         self.human = SimulatedHuman(HumanConfig(stiffness=hu.stiffness, damping=hu.damping,
                                                 noise_std=0.0 if estimate else hu.noise_std,
                                                 max_force=hu.max_force), generator=self.generator)
         o = cfg.outer
         self.decay = torch.tensor([math.exp(o.F1 * dt), math.exp(o.F2 * dt)], dtype=torch.float64)
+        # the exploration's lines, fixed by the config (exploration() evaluates them at each outer sample)
+        if o.exploration == "multisine":
+            n = o.explore_components
+            lo, hi = o.explore_band_hz
+            i = torch.arange(3 * n, dtype=torch.float64).reshape(n, 3).T           # (3, n): axis a gets a, a+3, …
+            j = torch.arange(1, n + 1, dtype=torch.float64)
+            self._two_pi_f = 2 * math.pi * (lo * (hi / lo) ** (i / max(3 * n - 1, 1)))
+            self._phase = math.pi * j * (j - 1) / n
+            self._amp = o.explore_scale * math.sqrt(2.0 / n)
+        else:
+            self._w = torch.arange(1, 11, dtype=torch.float64)
+            self._amp = o.explore_scale / self._w
 
     def new_segment(self, j: int | None = None, n: int = 1) -> torch.Tensor:
         """s(0) = [s1, s2] per axis (1, 3, 2): collect segment j of n (θ_j = π (j + ½)/n, shifted per
@@ -69,17 +81,9 @@ class DemoScenario:
         one axis's motion causes on another (a joint-space error seen through the Jacobian) is then not
         correlated with that axis's own input. Per axis e_k = c Σ_j sin(2π f_j k h − π j(j−1)/n) (Schroeder's
         phases; on log-spaced lines the crest factor is still about 2.7), c = scale·√(2/n): the rms over a long record is ``explore_scale``."""
-        o = self.cfg.outer
-        if o.exploration == "multisine":
-            n = o.explore_components
-            lo, hi = o.explore_band_hz
-            i = torch.arange(3 * n, dtype=torch.float64).reshape(n, 3).T           # (3, n): axis a gets a, a+3, …
-            f = lo * (hi / lo) ** (i / max(3 * n - 1, 1))
-            j = torch.arange(1, n + 1, dtype=torch.float64)
-            c = o.explore_scale * math.sqrt(2.0 / n)
-            return (c * torch.sin(2 * math.pi * f * (k * o.h) - math.pi * j * (j - 1) / n)).sum(-1)
-        w = torch.arange(1, 11, dtype=torch.float64)
-        return (o.explore_scale / w * torch.sin(k * w)).sum().expand(3).clone()
+        if self.cfg.outer.exploration == "multisine":
+            return (self._amp * torch.sin(self._two_pi_f * (k * self.cfg.outer.h) - self._phase)).sum(-1)
+        return (self._amp * torch.sin(k * self._w)).sum().expand(3).clone()
 
     def advance(self, s: torch.Tensor) -> torch.Tensor:
         """The exosystem state one inner step later (exact for the linear ṡ = F s)."""

@@ -215,10 +215,10 @@ class ForceErrorStats:
 
 def build_force_estimate(section, robot, plant) -> Optional[JointTorqueForceEstimate]:
     """The estimate of a ``sensing:`` section with the force-source keys (``torch_hri.hri.config.DemoSensingConfig``),
-    or None unless ``enabled`` and ``force_source == "joint_torque_estimate"``. ``robot``: the nominal model;
+    or None unless ``section.estimates_force`` (``enabled`` and ``force_source == "joint_torque_estimate"``). ``robot``: the nominal model;
     ``plant``: supplies ``dt`` and ``torque_limit`` (the clip of the applied torque). ``tau_offset: null`` takes
     :func:`offset_from_tcp_force` of ``tcp_offset`` at ``robot.q_home``."""
-    if not (section.enabled and section.force_source == "joint_torque_estimate"):
+    if not section.estimates_force:
         return None
     offset = section.tau_offset
     if offset is None:

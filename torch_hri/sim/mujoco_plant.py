@@ -252,8 +252,15 @@ class MujocoPlant:
             raise RuntimeError("MujocoPlant.joint_losses: not available on the batched rollout path "
                                f"(batch_size {self.batch_size} >= parallel_threshold); use a smaller batch")
         n = self.n_dof
-        damp = np.stack([p.extra_damping for p in self.perturbations]) * self._state[:, 1 + n: 1 + 2 * n]
-        return torch.as_tensor(self._friction - damp, dtype=self.dtype, device=self.device)
+        out = np.zeros((self.batch_size, n))
+        if self._stepped:
+            # each robot's data still holds the constraint solve of its last step: the dofs' friction-loss rows
+            # (joint-limit and contact rows are not losses of the drive)
+            for b, d in enumerate(self.datas):
+                rows = np.nonzero((d.efc_type[:d.nefc] == _FRICTION_DOF) & (d.efc_id[:d.nefc] < n))[0]
+                np.add.at(out[b], d.efc_id[rows], d.efc_force[rows])
+            out -= np.stack([p.extra_damping for p in self.perturbations]) * self._state[:, 1 + n: 1 + 2 * n]
+        return torch.as_tensor(out, dtype=self.dtype, device=self.device)
 
     def reset(self, q0: torch.Tensor | None = None, qd0: torch.Tensor | None = None) -> PlantState:
         """Reset all robots to ``q0, qd0: (B, n) or (n,)`` (default: the ``home`` keyframe, at rest), t = 0."""
@@ -274,7 +281,7 @@ class MujocoPlant:
             mujoco.mj_forward(self.models[b], d)
             mujoco.mj_getState(self.models[b], d, self._state[b], _STATE_SPEC)
         self._last_tau = torch.zeros(B, n, dtype=self.dtype, device=self.device)
-        self._friction = np.zeros((B, n))
+        self._stepped = False  # joint_losses() reads the last step's constraint solve, zeros before one
         self._last_sat = torch.zeros(B, n, dtype=torch.bool, device=self.device)
         return self.state()
 
@@ -354,6 +361,7 @@ class MujocoPlant:
             self._q_t = None
         self._last_tau = torch.from_numpy(tau_c).to(self.device, self.dtype)
         self._last_sat = torch.from_numpy(sat).to(self.device)
+        self._stepped = True
         return self.state()
 
     def _body_wrench_np(self, body_wrench: dict | None) -> dict:
@@ -418,12 +426,6 @@ class MujocoPlant:
             if _has_warning(d):
                 self._warned.append(b)
             mujoco.mj_getState(m, d, new[b], _STATE_SPEC)
-            # the dofs' friction-loss forces of this step (rows of the constraint solve; joint-limit and
-            # contact rows are not losses of the drive): joint_losses() reports them
-            fr = np.zeros(self.n_dof)
-            rows = np.nonzero((d.efc_type[:d.nefc] == _FRICTION_DOF) & (d.efc_id[:d.nefc] < self.n_dof))[0]
-            np.add.at(fr, d.efc_id[rows], d.efc_force[rows])
-            self._friction[b] = fr
         return new
 
     def _check(self, new: np.ndarray) -> None:
