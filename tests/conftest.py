@@ -1,5 +1,11 @@
+import os
+
 import pytest
 import torch
+
+# the demo CLI compiles its step by default (torch_hri.hri.engine): tests that run it are about other things
+# and would each pay a compile, so they run eager; the engine's own tests ask for --engine compiled
+os.environ.setdefault("TORCH_HRI_ENGINE", "eager")
 
 
 @pytest.fixture(scope="module")

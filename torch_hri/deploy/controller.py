@@ -294,7 +294,7 @@ class DeployedDoubleLoop(nn.Module):
         adm = build_admittance(cfg, batch=1, dtype=dtype)
         law = adm.L if L is None else L.detach().to(dtype)
         self.outer = AdmittanceLoop(law, o.N, adm.admittance, batch=1)
-        self.controller, _, comp, _ = build_inner(cfg, self.panda)
+        self.controller, _, comp, _ = build_inner(cfg, self.panda, dt=self.dt)
         self.controller.reset([1])
         if W is not None:
             comp.W = W.detach().clone().to(dtype).reshape(comp.W.shape)
@@ -353,6 +353,34 @@ class DeployedDoubleLoop(nn.Module):
     def step(self, q: Tensor, qd: Tensor, F: Tensor, t: Tensor) -> Tensor:
         """One inner step (module docstring); the state is rebound or updated in place."""
         k = torch.round(t.to(torch.float64) / self.dt).to(torch.int64)
+        s = self.exo(k).to(q.dtype)
+        if self.explore_scale != 0.0:
+            k_outer = torch.div(k, self.n_hold, rounding_mode="floor").to(q.dtype)
+            omega = self.omega.to(q.dtype)
+            explore = (self.explore_scale / omega * torch.sin(k_outer * omega)).sum().expand(1, 3)
+        else:
+            explore = torch.zeros(1, 3, dtype=q.dtype, device=q.device)
+        out = self.loop_step(q, qd, F, k, s, explore)
+        tau = out[0]
+        force_estimate = self.force_estimate
+        if force_estimate is not None:
+            # the joint-torque sensors read what the joints get this sample; the draw index is the input's k,
+            # not the estimate's own counter (AOTInductor would freeze that, as for the sensor above)
+            force_estimate.sense_torque(tau, k)
+        return tau
+
+    def loop_step(self, q: Tensor, qd: Tensor, F: Tensor, k: Tensor, s: Tensor,
+                  explore: Tensor) -> Tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor,
+                                            Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """The step of :meth:`step` at step index k (int64 ()) with the exosystem state s (1, 3, 2) and the
+        exploration (1, 3) given (added to u at an outer sample), and without the estimate's torque reading
+        (the caller's: :meth:`step` reads the applied torque, the demo's compiled engine the link-side one).
+
+        Returns (τ applied (1, 7), τ sent (1, 7), rate-clipped (1, 7) bool, τ saturated (1, 7), τ commanded
+        (1, 7), F measured (1, 3), y (1, 3, 3) = [ẋ, x, s1] per axis (this step's outer output), u (1, 3) held,
+        x_r, ẋ_r (1, 3) before this step's integration, q_r (1, 7), z1 (1, 7), barrier margin (1,), inside
+        (1,) bool, network output (1, 7), measured q (1, 7)); without a command path sent = applied = saturated
+        and rate-clipped is all false."""
         sensor = self.sensor
         if sensor is not None:
             # the sample index comes from the input t: a counter advanced from its own buffer alone would be
@@ -365,7 +393,6 @@ class DeployedDoubleLoop(nn.Module):
             F = force_estimate(q, qd)
         outer = torch.remainder(k, self.n_hold) == 0
         new_episode = torch.logical_and(torch.remainder(k, self.n_segment) == 0, k > 0)
-        s = self.exo(k).to(q.dtype)
         if self.use_measured:
             p, _, J6 = self.panda.fk_jacobian(q)
             x = p - self.p_home
@@ -373,22 +400,18 @@ class DeployedDoubleLoop(nn.Module):
             y = torch.stack([xd, x, s[..., 0]], -1)
         else:
             y = torch.stack([self.outer.xd_r, self.outer.x_r, s[..., 0]], -1)
-        if self.explore_scale != 0.0:
-            k_outer = torch.div(k, self.n_hold, rounding_mode="floor").to(q.dtype)
-            omega = self.omega.to(q.dtype)
-            explore = (self.explore_scale / omega * torch.sin(k_outer * omega)).sum().expand(1, 3)
-        else:
-            explore = torch.zeros(1, 3, dtype=q.dtype, device=q.device)
-        x_r, xd_r, xdd_r, _ = self.outer(y, F, outer, new_episode, explore, self.dt)
+        x_r, xd_r, xdd_r, u = self.outer(y, F, outer, new_episode, explore, self.dt)
         q_r, qd_r, qdd_r = self.ik(self.p_home + x_r, xd_r, xdd_r, self.dt)
         tau_cmd, diag = self.controller(q, qd, q_r, qd_r, qdd_r, F)
-        tau, _ = self.saturation(tau_cmd)
+        tau_sat, _ = self.saturation(tau_cmd)
+        tau, sent, clipped = tau_sat, tau_sat, torch.zeros_like(tau_sat, dtype=torch.bool)
         command = self.command
         if command is not None:
-            _, tau, _ = command(tau, qd)
-        if force_estimate is not None:
-            # the joint-torque sensors read what the joints get this sample; the draw index is the input's k,
-            # not the estimate's own counter (AOTInductor would freeze that, as for the sensor above)
-            force_estimate.sense_torque(tau, k)
+            sent, tau, clipped = command(tau_sat, qd)
         self.controller.adapt(diag, self.dt)
-        return tau
+        margin, inside = diag.margin, diag.inside
+        if margin is None:  # a controller without a barrier: nothing to leave
+            margin = torch.full(tau.shape[:-1], float("inf"), dtype=tau.dtype, device=tau.device)
+        if inside is None:
+            inside = torch.ones(tau.shape[:-1], dtype=torch.bool, device=tau.device)
+        return (tau, sent, clipped, tau_sat, tau_cmd, F, y, u, x_r, xd_r, q_r, diag.z1, margin, inside, diag.nn_out, q)

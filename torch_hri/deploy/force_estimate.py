@@ -183,15 +183,19 @@ class JointTorqueForceEstimateModule(nn.Module):
         return F
 
     @torch.jit.export
-    def sense_torque(self, tau: Tensor, k: Optional[Tensor] = None) -> Tensor:
+    def sense_torque(self, tau: Tensor, k: Optional[Tensor] = None, losses: Optional[Tensor] = None) -> Tensor:
         """τ_J,m (*B, 7) of the torque the plant applies this sample (its clip, offset, noise of sample ``k``,
-        resolution); kept for the next :meth:`forward`."""
+        resolution); kept for the next :meth:`forward`. ``losses`` (*B, 7): what the drive's friction and damping
+        took this sample, added after the clip (link-side sensors, as the eager estimate's ``losses``); None: 0
+        (an exported controller cannot see its plant's losses)."""
         if not torch.jit.is_scripting():
             if not torch.compiler.is_compiling():
                 self._check_shape("tau", tau)
         if self.clip:
             lim = self.torque_limit.to(tau.dtype)
             tau = torch.maximum(torch.minimum(tau, lim), -lim)
+        if losses is not None:
+            tau = tau + losses.to(tau.dtype)
         kk = self.count if k is None else k.to(torch.int64)
         n = tau.numel()
         counter = kk.to(tau.device) * n + torch.arange(n, dtype=torch.int64, device=tau.device)

@@ -32,6 +32,7 @@ from torch_hri.cli import EXIT_PARTIAL, experiment_parser, print_warnings
 from torch_hri.config import apply_overrides, config_from_args, load_config, to_dict
 from torch_hri.hri.admittance import AXES, impedance_from_gain
 from torch_hri.hri.double_loop import DoubleLoop, DoubleLoopResult, HRIDemoConfig, save_checkpoint
+from torch_hri.hri.engine import ENGINES, default_engine, select_engine
 from torch_hri.hri.human import HumanConfig, SimulatedHuman
 from torch_hri.hri.replay import LAWS, replay_after_run, replay_summary
 from torch_hri.hri.outer_learning import true_outer_model
@@ -669,6 +670,10 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
                         help="MJCF file of another arm (torch_hri.robots.SerialArm; null inner.k_i / inner.K2 "
                              "are derived from the model, e.g. configs/hri_demo_ur5e.yaml); default the Panda")
     parser.add_argument("--tcp", default=None, help="TCP site of --robot (default: 'tcp', else 'attachment_site')")
+    parser.add_argument("--engine", choices=ENGINES, default=default_engine(),
+                        help="what steps the 1 kHz loop: 'compiled' (torch.compile of the whole step, checked against "
+                             "eager over the first 100 ms; the Panda only, other arms run eager with a note) or "
+                             "'eager' (default: $TORCH_HRI_ENGINE, else compiled)")
     args = parser.parse_args(argv)
     cfg = config_from_args(HRIDemoConfig, args)
     arm = None
@@ -700,6 +705,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
             raise
     else:
         loop = DoubleLoop(cfg)  # validates the config before anything is written
+    engine = select_engine(loop, args.engine)
     out = prepare_run_dir(args.out, args.overwrite, command="demo")
     prov = provenance(to_dict(cfg), "demo")
     atomic_write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False), out / "config.yaml")
@@ -733,6 +739,8 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
                               f"[{VIDEO}]({VIDEO})", ""]
         wall = time.perf_counter() - t0
         result = build_result(res, cfg, wall)
+        result["engine"] = engine
+        result["summary"]["engine"] = res.timing["engine"]
         if rep is not None:
             result.update(replay_summary(rep))
             result["definitions"]["cost_replay"] = REPLAY_DEFINITION

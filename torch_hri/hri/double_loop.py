@@ -50,6 +50,8 @@ from .admittance import AXES, impedance_from_gain
 from .builders import build_admittance, build_inner
 from .calibration import ForceBias, calibration_targets, fit_force_bias
 from .checkpoint import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint
+from .engine import (CHECK_STEPS, CHECK_TOL_Q, CHECK_TOL_TAU, ENGINES, CompiledEngine, EagerEngine,
+                     compiled_engine_refusal)
 from .config import (AdmittanceConfig, ContactConfig, HRIDemoConfig, HumanModelConfig, IKConfig, InnerLoopConfig,
                      METHODS, OuterLoopConfig, OutputConfig, PHASES, PhaseConfig, PlantConfig, resolved_gamma,
                      validate_config, validate_learning)
@@ -122,6 +124,46 @@ class DoubleLoop:
         self.scenario = DemoScenario(cfg, self.dt)
         self.schedule = PhaseSchedule.from_config(cfg, self.dt)
         self.learned: Optional[LearnedLaw] = None
+        self.engine = EagerEngine(self)
+
+    def use_engine(self, name: str, quiet: bool = False) -> Optional[str]:
+        """Step the loop with engine ``name`` of :data:`~torch_hri.hri.engine.ENGINES` from the next :meth:`run`
+        on. ``compiled`` falls back to eager where it cannot run this loop: the one-line reason is returned
+        (None otherwise). ``quiet``: no message while it compiles."""
+        if name not in ENGINES:
+            raise ValueError(f"engine: expected one of {', '.join(ENGINES)}, got {name!r}")
+        if name == "eager":
+            self.engine = EagerEngine(self)
+            return None
+        why = compiled_engine_refusal(self)
+        if why is not None:
+            self.engine = EagerEngine(self)
+            return why
+        self.engine = CompiledEngine(self, quiet=quiet)
+        return None
+
+    def engine_check(self, steps: int = CHECK_STEPS) -> Optional[dict]:
+        """The compiled engine against its eager twin over the first ``steps`` inner steps of the closed loop
+        (both from t = 0, the same plant and scenario): ``{"steps", "max_abs_dq", "max_abs_dtau", "tol_q",
+        "tol_tau", "ok"}`` [rad, N·m], or None with the eager engine. The loop is left as before: a fresh
+        scenario, the plant and every part reset by the next :meth:`run`. Fewer steps where the collect
+        phase is shorter (the check stops before any learning)."""
+        eng = self.engine
+        if not isinstance(eng, CompiledEngine):
+            return None
+        n = min(int(steps), self.schedule.n_collect)
+        traces = []
+        for e in (eng.twin(), eng):
+            self.scenario = DemoScenario(self.cfg, self.dt)
+            tr: dict = {}
+            if n > 0:
+                self.run(engine=e, max_steps=n, trace=tr)
+            traces.append(tr)
+        self.scenario = DemoScenario(self.cfg, self.dt)
+        dq = float((traces[0]["q"] - traces[1]["q"]).abs().max()) if n > 0 else 0.0
+        dtau = float((traces[0]["tau"] - traces[1]["tau"]).abs().max()) if n > 0 else 0.0
+        return {"steps": n, "max_abs_dq": dq, "max_abs_dtau": dtau, "tol_q": CHECK_TOL_Q, "tol_tau": CHECK_TOL_TAU,
+                "ok": bool(n > 0 and dq <= CHECK_TOL_Q and dtau <= CHECK_TOL_TAU)}
 
     def forces(self, x: torch.Tensor, xd: torch.Tensor, xdd: torch.Tensor, s: torch.Tensor):
         """(true, measured) TCP force (B, 3); see :meth:`DemoScenario.forces`."""
@@ -129,7 +171,8 @@ class DoubleLoop:
 
     def run(self, *, progress: bool = False, writer=None,
             on_learned: Callable[[LearnedLaw], None] | None = None,
-            replay: "ReplayPlan | None" = None) -> DoubleLoopResult:
+            replay: "ReplayPlan | None" = None, engine=None, max_steps: int | None = None,
+            trace: dict | None = None) -> DoubleLoopResult:
         """Simulate the whole schedule and return the logs, the learned law and the summary.
 
         ``writer``: a TensorBoard ``SummaryWriter``; scalars are logged every ``output.tb_every``
@@ -140,12 +183,20 @@ class DoubleLoop:
         instead of the schedule, run its episodes (one per ``phases.segment``, s(0) given) under its fixed law
         from the first step, no exploration, no learning, the human's noise stream restarted from its seed;
         every sample is logged as phase 2.
+        ``engine``: what steps the loop (:mod:`torch_hri.hri.engine`): None uses :attr:`engine` (set by
+        :meth:`use_engine`; an :class:`~torch_hri.hri.engine.EagerEngine` by default).
+        ``max_steps``: stop after this many steps, before any learning (the engine check's short runs);
+        ``trace``: a dict that gets the true q and the applied τ of every step, ``{"q": (S, n), "tau": (S, n)}``.
         Raises RuntimeError when q_r leaves the shrunk joint limits or z1 leaves the barrier.
         """
         cfg, o, sch, dt = self.cfg, self.cfg.outer, self.schedule, self.dt
+        eng = self.engine if engine is None else engine
         if replay is not None:  # replay hook (torch_hri.hri.replay): its episodes only, all in the apply phase
             sch = dataclasses.replace(sch, n_collect=0, n_learn=0, n_apply=len(replay.s0) * sch.n_segment)
-        panda, plant, adm, scen = self.panda, self.plant, self.admittance, self.scenario
+        n_steps = sch.total if max_steps is None else min(sch.total, int(max_steps))
+        if max_steps is not None and n_steps > sch.n_collect and replay is None:
+            raise ValueError(f"max_steps: a short run stops before the learning at step {sch.n_collect}, got {max_steps}")
+        panda, plant, scen = self.panda, self.plant, self.scenario
         if self.force_estimate is not None and cfg.sensing.bias_calibration and self.force_bias is None:
             # nothing touching yet; a replay after the run reuses the run's fit, one on a fresh loop makes its own
             t_cal = time.perf_counter()
@@ -162,31 +213,23 @@ class DoubleLoop:
             self.force_estimate.reset()
         force_error = ForceErrorStats()  # the raw measured force against F_true over the collect phase
         corrected_error = ForceErrorStats()  # ... and after the calibration's correction, what the loop uses
-        q0 = st.q.clone()
-        p_home, R_home = panda.fk(q0)
-        ik = CartesianReference(panda, cfg.ik, q0, R_home)
-        x_r = torch.zeros(1, 3, dtype=torch.float64)
-        xd_r, xd_prev, u = torch.zeros_like(x_r), torch.zeros_like(x_r), torch.zeros_like(x_r)
         s = scen.new_segment(0, sch.collect_segments) if replay is None else replay.start(self)
+        eng.start(st.q.clone())  # after the replay's law is set: an engine takes the law the loop holds
         episodes = EpisodeRecorder()
         logs = {k: [] for k in _LOG_KEYS}
         outer = {k: [] for k in ("u", "y", "s", "cost", "phase")}
         command_log = {k: [] for k in ("tau_cmd", "qd", "rate_clipped", "tau_applied")}  # every step, sensing on
         k_outer, t_solve = 0, 0.0
         lo, hi = self.barrier.lower, self.barrier.upper
-        it = range(sch.total)
+        no_explore = torch.zeros(3, dtype=torch.float64)
+        it = range(n_steps)
         if progress:
             from tqdm import tqdm
 
             it = tqdm(it, desc="double loop", unit="step", mininterval=1.0)
 
-        def tcp(q: torch.Tensor, qd: torch.Tensor):
-            """TCP position (from home) and linear velocity (B, 3) at joint state q, q̇."""
-            p, _, J6 = panda.fk_jacobian(q)
-            return p - p_home, (J6[..., :3, :] @ qd[..., None])[..., 0]
-
         t_start = time.perf_counter()
-        step_s = [0.0] * sch.total  # wall time of each whole 1 ms step, the phase-2 solve taken out
+        step_s = [0.0] * n_steps  # wall time of each whole 1 ms step, the phase-2 solve taken out
         with torch.no_grad():  # MuJoCo is not differentiable: no graph is needed in the closed loop
             for k in it:
                 t_step = time.perf_counter()
@@ -198,7 +241,7 @@ class DoubleLoop:
                 if k == sch.n_collect + sch.n_learn and self.learned is not None and replay is None:
                     # an axis whose solve did not converge keeps the behaviour law (reported, not hidden)
                     ok = self.learned.result.converged & torch.isfinite(self.learned.result.L).flatten(1).all(-1)
-                    adm.set_law(torch.where(ok[:, None, None], self.learned.result.L, adm.L))
+                    eng.set_law(torch.where(ok[:, None, None], self.learned.result.L, self.admittance.L))
                 if k % sch.n_segment == 0 and k > 0:  # a new episode: new human target and environment position
                     if phase == 0:
                         episodes.end_episode()
@@ -206,69 +249,62 @@ class DoubleLoop:
                         s = replay.segment(k // sch.n_segment)
                     else:
                         s = scen.new_segment(k // sch.n_segment, sch.collect_segments) if phase == 0 else scen.new_segment()
-                    adm.reset_history()
-                q, qd = st.q, st.qd
-                x, xd = tcp(q, qd)
-                xdd = (xd - xd_prev) / dt  # the previous step's TCP acceleration (MuJoCo: q̇⁺ = q̇ + dt q̈)
-                xd_prev = xd
-                F_true, F_meas = scen.forces(x, xd, xdd, s)
-                x_m, xd_m = x, xd  # the TCP as the controller measures it (y of outer.output = measured)
-                if self.sensor is not None:  # the controller's view; the world above acts on the true state
-                    q, qd, F_meas = self.sensor(q, qd, F_meas)
-                    if o.output == "measured":
-                        x_m, xd_m = tcp(q, qd)
-                if self.force_estimate is not None:  # force hook: the estimate replaces the wrist reading
-                    F_meas = self.force_estimate(q, qd)
+                    eng.new_episode()
+                outer_sample = k % sch.n_hold == 0
+                explore = None
+                if outer_sample:
+                    explore = scen.exploration(k_outer) if phase == 0 else no_explore
+                out = eng.step(k, st.q, st.qd, s, explore)
                 if phase == 0:
-                    force_error.add(F_meas - F_true)
-                if self.force_bias is not None:  # the calibrated bias at the measured TCP offset
-                    F_meas = self.force_bias(F_meas, panda.fk(q)[0] - p_home)
-                    if phase == 0:
-                        corrected_error.add(F_meas - F_true)
-                if k % sch.n_hold == 0:  # outer sample: y_k, then u_k held for h (zero-order hold)
-                    y = torch.stack([xd_r, x_r, s[..., 0]] if o.output == "reference" else [xd_m, x_m, s[..., 0]], -1)
-                    e = scen.exploration(k_outer) if phase == 0 else torch.zeros(3, dtype=torch.float64)
-                    u = adm.outer_step(y, e[None])
+                    force_error.add(out.F_raw - out.F_true)
+                    if self.force_bias is not None:
+                        corrected_error.add(out.F - out.F_true)
+                if outer_sample:  # outer sample: y_k and the u_k held for h
+                    y, u = out.y, out.u
                     for name, v in (("u", u[0]), ("y", y[0]), ("s", s[0].clone()), ("phase", phase),
                                     ("cost", (y[0] @ Qm * y[0]).sum(-1) + o.R * u[0] ** 2)):
                         outer[name].append(v)  # s: the true exosystem states, for checks only
                     if phase == 0:
                         episodes.add(u[0][:, None], y[0])
                     k_outer += 1
-                x_r_k, xd_r_k = x_r, xd_r
-                x_r, xd_r, xdd_r = adm.admittance.step(x_r, xd_r, F_meas, u, dt)
-                q_r, qd_r, qdd_r = ik.step(p_home + x_r_k, xd_r_k, xdd_r, dt)
+                q_r = out.q_r
                 if bool(((q_r <= lo) | (q_r >= hi)).any()):
                     j = int(((q_r <= lo) | (q_r >= hi)).nonzero()[0, 1])
                     raise RuntimeError(f"t = {k * dt:.3f} s: the joint reference q_r of joint {j + 1} left the joint "
                                        f"limits shrunk by inner.bound_margin, so the eq. 39 barrier is empty; "
                                        f"reduce outer.s1_scale / outer.s2_scale or the forces")
-                tau_cmd, diag = self.controller(q, qd, q_r, qd_r, qdd_r, F_meas)
-                if not bool(diag.inside.all()):
+                if not bool(out.inside.all()):
                     raise RuntimeError(f"t = {k * dt:.3f} s: the tracking error left the ABLF barrier "
-                                       f"(margin {float(diag.margin.min()):.3g} rad); the law is undefined there")
-                tau, _ = self.saturation(tau_cmd)
+                                       f"(margin {float(out.margin.min()):.3g} rad); the law is undefined there")
                 if k % cfg.output.log_every == 0:
                     ka, kb = self.barrier.bounds(q_r)
-                    for name, v in (("t", torch.tensor(k * dt)), ("phase", torch.tensor(phase)), ("F", F_meas[0]),
-                                    ("u", u[0]), ("x", x[0]), ("xd", xd[0]), ("x_r", x_r_k[0]),
-                                    ("xd_r", xd_r_k[0]), ("x_d", o.G1 * s[0, :, 0]),
-                                    ("x_e", o.G2 * s[0, :, 1]), ("q", st.q[0]), ("q_r", q_r[0]), ("z1", diag.z1[0]),
-                                    ("k_a", ka[0]), ("k_b", kb[0]), ("tau", tau[0]), ("margin", diag.margin[0]),
-                                    ("w_norm", self.compensator.weight_norm().reshape(-1)[0]),
-                                    ("nn_out", diag.nn_out[0]), ("saturated", (tau_cmd != tau)[0])):
+                    for name, v in (("t", torch.tensor(k * dt)), ("phase", torch.tensor(phase)), ("F", out.F[0]),
+                                    ("u", out.u[0]), ("x", out.x[0]), ("xd", out.xd[0]), ("x_r", out.x_r[0]),
+                                    ("xd_r", out.xd_r[0]), ("x_d", o.G1 * s[0, :, 0]),
+                                    ("x_e", o.G2 * s[0, :, 1]), ("q", st.q[0]), ("q_r", q_r[0]), ("z1", out.z1[0]),
+                                    ("k_a", ka[0]), ("k_b", kb[0]), ("tau", out.tau[0]), ("margin", out.margin[0]),
+                                    ("w_norm", eng.weight_norm().reshape(-1)[0]),
+                                    ("nn_out", out.nn_out[0]), ("saturated", (out.tau_cmd != out.tau)[0])):
                         logs[name].append(v)
                 if writer is not None and k % cfg.output.tb_every == 0:
-                    self._log_step(writer, k, diag, F_meas, u, x - x_r_k)
+                    self._log_step(writer, k, out, eng.weight_norm())
+                if trace is not None:
+                    trace.setdefault("q", []).append(st.q[0].clone())
+                    trace.setdefault("tau", []).append(out.tau_applied[0].clone())
                 qd_true = st.qd
-                st, sent, tau_plant, clipped = self._actuate(tau, qd, F_true)
+                st = plant.step(out.tau_applied, out.F_true)
+                eng.after_plant(out.tau_applied)
                 if self.command is not None:
-                    for name, v in (("tau_cmd", sent), ("qd", qd_true), ("rate_clipped", clipped), ("tau_applied", tau_plant)):
+                    for name, v in (("tau_cmd", out.tau_sent), ("qd", qd_true), ("rate_clipped", out.rate_clipped),
+                                    ("tau_applied", out.tau_applied)):
                         command_log[name].append(v)
-                self.controller.adapt(diag, dt)
                 s = scen.advance(s)
                 step_s[k] = time.perf_counter() - t_step
-        if self.learned is None and replay is None:  # no learn/apply phase configured: learn on what was collected
+        eng.finish()
+        if trace is not None:
+            trace.update({k: torch.stack(v) for k, v in trace.items()})
+        if self.learned is None and replay is None and max_steps is None:
+            # no learn/apply phase configured: learn on what was collected
             episodes.end_episode()
             t_solve = self._learn(episodes, writer, on_learned)
         wall = time.perf_counter() - t_start
@@ -284,7 +320,7 @@ class DoubleLoop:
         e_all = torch.stack([scen.exploration(j) for j in range(n_explore)]) if n_explore else None
         metrics["exploration_rms_N"] = None if e_all is None else e_all.pow(2).mean(0).sqrt().tolist()  # per axis
         metrics["exploration_peak_N"] = None if e_all is None else e_all.abs().amax(0).tolist()
-        if self.command is not None:  # the command stream the robot's interface receives, judged per step
+        if self.command is not None and command_log["tau_cmd"]:  # the command stream the robot's interface receives
             log = SimpleNamespace(**{k: torch.stack(v) for k, v in command_log.items()})
             metrics["command"] = command_metrics(log, dt, self.command_limits)
             # what the motors got: the limiter's promise, |Δτ| ≤ ρ dt (the first sample has no predecessor)
@@ -294,9 +330,10 @@ class DoubleLoop:
         step_us = sorted(v * 1e6 for v in step_s)
         pct = lambda q: step_us[min(len(step_us) - 1, int(q * len(step_us)))] if step_us else None  # noqa: E731
         return DoubleLoopResult(L, self.learned, metrics,
-                                {"loop_s": wall, "solve_s": t_solve, "sim_s": sch.total * dt, "steps": sch.total,
+                                {"loop_s": wall, "solve_s": t_solve, "sim_s": n_steps * dt, "steps": n_steps,
                                  "steps_s": sum(step_s), "step_us": {"p50": pct(0.5), "p99": pct(0.99)},
-                                 "calibration_sim_s": cal, "calibration_wall_s": self.calibration_wall_s if cal else 0.0})
+                                 "calibration_sim_s": cal, "calibration_wall_s": self.calibration_wall_s if cal else 0.0,
+                                 "engine": eng.name})
 
     def _actuate(self, tau: torch.Tensor, qd_m: torch.Tensor, wrench: torch.Tensor | None = None):
         """The saturated torque (1, n) through the command path (if any, on the measured q̇) to the plant, under the
@@ -344,15 +381,15 @@ class DoubleLoop:
         x_p = torch.stack([x_all[a:b].mean(0) for a, b in windows])
         return fit_force_bias(x_p, F_p, targets.shape[0] * self.dt)
 
-    def _log_step(self, writer, k: int, diag, F: torch.Tensor, u: torch.Tensor, dx: torch.Tensor) -> None:
+    def _log_step(self, writer, k: int, out, w: torch.Tensor) -> None:
         ms = int(round(k * self.dt * 1000))  # the TensorBoard step is the simulated time in ms
-        w = self.compensator.weight_norm()
-        for tag, v in (("inner/barrier_margin", diag.margin[0]), ("inner/max_abs_z1", diag.z1.abs().max()),
-                       ("inner/nn_weight_norm", w.max()), ("inner/nn_out_max", diag.nn_out.abs().max())):
+        dx = out.x - out.x_r
+        for tag, v in (("inner/barrier_margin", out.margin[0]), ("inner/max_abs_z1", out.z1.abs().max()),
+                       ("inner/nn_weight_norm", w.max()), ("inner/nn_out_max", out.nn_out.abs().max())):
             writer.add_scalar(tag, float(v), ms)
         for a, name in enumerate(AXES):
-            writer.add_scalar(f"force/measured_{name}", float(F[0, a]), ms)
-            writer.add_scalar(f"outer/u_{name}", float(u[0, a]), ms)
+            writer.add_scalar(f"force/measured_{name}", float(out.F[0, a]), ms)
+            writer.add_scalar(f"outer/u_{name}", float(out.u[0, a]), ms)
             writer.add_scalar(f"outer/x_minus_x_r_{name}", float(dx[0, a]), ms)
 
     def _learn(self, episodes: EpisodeRecorder, writer, on_learned) -> float:

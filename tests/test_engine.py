@@ -1,0 +1,114 @@
+"""The demo's engines: the compiled step's module against the eager objects, the compiled code against its eager twin,
+the fallbacks and the CLI's record of it."""
+
+import json
+
+import pytest
+import torch
+
+from torch_hri.cli import run_cli
+from torch_hri.config import apply_overrides, load_config
+from torch_hri.hri.config import HRIDemoConfig
+from torch_hri.hri.double_loop import DoubleLoop
+from torch_hri.hri.engine import CompiledEngine, ENGINES, compile_cache_dir, default_engine
+
+#: two episodes of 0.5 s and a short learn / apply phase: a segment switch, the solve and the law switch
+SHORT = ["phases.collect=1", "phases.segment=0.5", "phases.learn=0.5", "phases.apply=0.5", "phases.replay=0",
+         "output.progress=false", "output.plots=false", "output.tensorboard=false"]
+
+
+def _cfg(path, extra=()):
+    return apply_overrides(load_config(HRIDemoConfig, path), list(SHORT) + list(extra))
+
+
+def _pair(cfg, **run):
+    a = DoubleLoop(cfg)
+    ra = a.run(**run)
+    b = DoubleLoop(cfg)
+    b.engine = CompiledEngine(b, compile=False)
+    rb = b.run(**run)
+    return a, ra, b, rb
+
+
+@pytest.mark.parametrize("config", ["configs/hri_demo.yaml", "configs/hri_demo_sensing.yaml",
+                                    "configs/hri_demo_ideal.yaml"])
+def test_the_compiled_engines_module_is_the_eager_loop(config, one_thread):
+    """DemoStepModule (uncompiled) in the loop gives the eager objects' run: every logged quantity, the learned law
+    and the network's weights, on the paper's experiment (joint-torque estimate with link-side sensors, command path,
+    multisine), with a wrist sensor (its noise drawn from the scenario's stream) and on the idealised demo."""
+    extra = ["human.noise_std=0.3"] if "sensing" in config or "ideal" in config else []
+    a, ra, b, rb = _pair(_cfg(config, extra))
+    assert rb.timing["engine"] == "compiled" and ra.timing["engine"] == "eager"
+    for key in ("q", "tau", "F", "x", "x_r", "q_r", "z1", "margin", "u", "w_norm", "nn_out", "u_outer", "y_outer"):
+        torch.testing.assert_close(rb.logs[key], ra.logs[key], rtol=0, atol=1e-9, msg=key)
+    assert float(ra.logs["F"].abs().max()) > 0.5  # a real force went through both
+    torch.testing.assert_close(rb.learned.result.L, ra.learned.result.L, rtol=0, atol=1e-9)
+    torch.testing.assert_close(b.compensator.W, a.compensator.W, rtol=0, atol=1e-12)  # handed back for the checkpoint
+    assert float(a.compensator.W.abs().max()) > 0  # the network did adapt
+    # the estimate's error statistics come from the same forces
+    assert rb.metrics["force_sensor"]["error_rms_N"] == pytest.approx(ra.metrics["force_sensor"]["error_rms_N"],
+                                                                      abs=1e-9)
+
+
+def test_the_compiled_engine_replays_and_traces_like_eager(one_thread):
+    """A short traced run (the engine check's) and a replay under a fixed law give the eager numbers too."""
+    from torch_hri.hri.replay import ReplayPlan, held_out_episodes
+
+    cfg = _cfg("configs/hri_demo.yaml")
+    ta, tb = {}, {}
+    a, _, b, _ = _pair(cfg, max_steps=120, trace=None)
+    a.run(max_steps=120, trace=ta)
+    b.run(max_steps=120, trace=tb)
+    assert ta["q"].shape == (120, 7) and ta["tau"].shape == (120, 7)
+    torch.testing.assert_close(tb["q"], ta["q"], rtol=0, atol=1e-12)
+    torch.testing.assert_close(tb["tau"], ta["tau"], rtol=0, atol=1e-9)
+    plan = ReplayPlan(a.admittance.L * 1.3, held_out_episodes(cfg, 1), 5)
+    ra, rb = a.run(replay=plan), b.run(replay=plan)
+    torch.testing.assert_close(rb.logs["q"], ra.logs["q"], rtol=0, atol=1e-9)
+    torch.testing.assert_close(rb.logs["cost_outer"], ra.logs["cost_outer"], rtol=0, atol=1e-9)
+    with pytest.raises(ValueError, match="max_steps"):
+        a.run(max_steps=10_000)  # a short run never reaches the learning
+
+
+def test_engine_choice_fallbacks_and_cache_dir(monkeypatch, tmp_path):
+    cfg = _cfg("configs/hri_demo.yaml")
+    loop = DoubleLoop(cfg)
+    with pytest.raises(ValueError, match="engine: expected one of eager, compiled"):
+        loop.use_engine("fast")
+    assert loop.use_engine("eager") is None and loop.engine.name == "eager" and loop.engine_check() is None
+    cal = DoubleLoop(apply_overrides(cfg, ["sensing.bias_calibration=true"]))
+    note = cal.use_engine("compiled")
+    assert "bias_calibration" in note and cal.engine.name == "eager"
+    monkeypatch.setenv("TORCH_HRI_CACHE_DIR", str(tmp_path / "c"))
+    assert compile_cache_dir() == tmp_path / "c"
+    monkeypatch.delenv("TORCH_HRI_CACHE_DIR")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "x"))
+    assert compile_cache_dir() == tmp_path / "x" / "torch-hri"
+    for value, want in (("eager", "eager"), ("compiled", "compiled"), ("", "compiled"), ("bogus", "compiled")):
+        monkeypatch.setenv("TORCH_HRI_ENGINE", value)
+        assert default_engine() == want
+    assert ENGINES == ("eager", "compiled")
+
+
+@pytest.mark.slow
+def test_demo_cli_compiled_engine_is_checked_and_recorded(tmp_path, monkeypatch, one_thread):
+    """The CLI compiles the step (into the cache dir), checks it against eager over the first 100 ms within 1e-9 rad
+    and 1e-6 N·m, records that in result.json, and its run agrees with an eager run of the same config."""
+    from torch_hri.experiments import hri_demo
+
+    monkeypatch.setenv("TORCH_HRI_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.delenv("TORCHINDUCTOR_CACHE_DIR", raising=False)
+    sets = sum((["--set", s] for s in SHORT), [])
+    assert run_cli(hri_demo.main, ["--out", str(tmp_path / "c"), "--engine", "compiled"] + sets) in (0, 3)
+    assert run_cli(hri_demo.main, ["--out", str(tmp_path / "e"), "--engine", "eager"] + sets) in (0, 3)
+    rc = json.loads((tmp_path / "c" / "result.json").read_text())
+    re = json.loads((tmp_path / "e" / "result.json").read_text())
+    eng = rc["engine"]
+    assert eng["requested"] == "compiled" and eng["used"] == "compiled" and rc["summary"]["engine"] == "compiled"
+    assert eng["check"]["ok"] and eng["check"]["steps"] == 100
+    assert eng["check"]["max_abs_dq"] <= 1e-9 and eng["check"]["max_abs_dtau"] <= 1e-6
+    assert eng["compile_s"] > 0 and (tmp_path / "cache" / "inductor").is_dir()
+    assert re["engine"]["used"] == "eager" and re["engine"]["check"] is None
+    # 2 s of closed loop: round-off of the fused arithmetic stays round-off (the docs give the 30 s numbers)
+    for key in ("K_learned",):
+        assert torch.allclose(torch.tensor(rc[key]), torch.tensor(re[key]), rtol=1e-6, atol=1e-6), key

@@ -1,0 +1,327 @@
+"""The engines that step the demo's double loop: eager Python objects, or one compiled module.
+
+:meth:`DoubleLoop.run <torch_hri.hri.double_loop.DoubleLoop.run>` owns the schedule (phases, episodes, the
+phase-2 solve, the law switch), the logs, the checks and MuJoCo; everything else of a 1 ms step (the world's
+forces on the TCP, the sensors, the force estimate, the outer loop, eq. 5, the IK, the ABLF + RBF law, the
+saturation, the command path and the adaptation) is one call of an engine's ``step``:
+
+- :class:`EagerEngine`: the library's objects (:class:`~torch_hri.hri.scenario.DemoScenario`,
+  :class:`~torch_hri.hri.admittance.OPFBAdmittance`, :class:`~torch_hri.hri.reference.CartesianReference`,
+  the contract controller, ...) called one after the other: about 450 small tensor ops through Python,
+  2–3 ms a step on one core. Every feature of the demo runs on it (any arm, the force-bias calibration).
+- :class:`CompiledEngine`: the same step as one :class:`~torch_hri.deploy.engine.DemoStepModule` (the modules
+  ``torch_hri.deploy`` exports, checked against these objects in the tests) compiled by ``torch.compile``
+  (Inductor, C++ wrapper): the ops fused into a few C++ loops, about ten times faster. The Panda only; the
+  compiled code is cached on disk (:func:`compile_cache_dir`). Before the run it is checked against its eager
+  twin over the first :data:`CHECK_STEPS` steps of the closed loop (:meth:`DoubleLoop.engine_check
+  <torch_hri.hri.double_loop.DoubleLoop.engine_check>`), within :data:`CHECK_TOL_Q` rad and
+  :data:`CHECK_TOL_TAU` N·m.
+
+Both return a :class:`StepOut`; a compiled run and an eager run of the same config agree to round-off (the
+docs give the whole-demo numbers, ``scripts/engine_bench.py``).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import os
+import sys
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Optional
+
+import torch
+
+from .reference import CartesianReference
+
+if TYPE_CHECKING:
+    from .double_loop import DoubleLoop
+
+__all__ = ["ENGINES", "StepOut", "EagerEngine", "CompiledEngine", "compile_cache_dir", "compiled_engine_refusal",
+           "default_engine", "select_engine", "CHECK_STEPS", "CHECK_TOL_Q", "CHECK_TOL_TAU"]
+
+#: what ``--engine`` accepts
+ENGINES = ("eager", "compiled")
+#: the compiled step is checked against eager over this many inner steps (100 ms at 1 kHz) ...
+CHECK_STEPS = 100
+#: ... within these bounds on the plant's joint angles [rad] and the applied torque [N·m]
+CHECK_TOL_Q, CHECK_TOL_TAU = 1e-9, 1e-6
+
+
+@dataclasses.dataclass
+class StepOut:
+    """What one step of an engine gives the loop (robot 0 of batch 1; tensors (1, ·)).
+
+    F_true: the force the world puts on the TCP (to the plant); F_raw: the force as measured (wrist sensor or
+    joint-torque estimate); F: what the outer loop and the controller use (F_raw less the calibrated bias, if
+    any); x, xd: the true TCP position from home and velocity; y (1, 3, 3): this step's outer output
+    [ẋ, x, s1] per axis; u (1, 3): the held interaction input; x_r, xd_r: the virtual reference before this
+    step's integration; q_r (1, n); z1 (1, n), margin (1,), inside (1,) of the barrier; nn_out (1, n);
+    tau_cmd, tau (saturated), tau_sent, tau_applied (1, n); rate_clipped (1, n) bool or None (no command
+    path)."""
+
+    F_true: torch.Tensor
+    F_raw: torch.Tensor
+    F: torch.Tensor
+    x: torch.Tensor
+    xd: torch.Tensor
+    y: torch.Tensor
+    u: torch.Tensor
+    x_r: torch.Tensor
+    xd_r: torch.Tensor
+    q_r: torch.Tensor
+    z1: torch.Tensor
+    margin: torch.Tensor
+    inside: torch.Tensor
+    nn_out: torch.Tensor
+    tau_cmd: torch.Tensor
+    tau: torch.Tensor
+    tau_sent: torch.Tensor
+    tau_applied: torch.Tensor
+    rate_clipped: Optional[torch.Tensor]
+
+
+class EagerEngine:
+    """The step of the module docstring on the loop's own objects (its admittance, IK, controller, sensors)."""
+
+    name = "eager"
+
+    def __init__(self, loop: "DoubleLoop") -> None:
+        self.loop = loop
+
+    def start(self, q0: torch.Tensor) -> None:
+        """At t = 0 (the plant at q0 (1, n), at rest; the loop's parts reset by ``run``)."""
+        lp = self.loop
+        lp.admittance.reset_history()  # a run starts with empty windows (a second run on the same loop too)
+        p_home, R_home = lp.panda.fk(q0)
+        self.p_home = p_home
+        self.ik = CartesianReference(lp.panda, lp.cfg.ik, q0, R_home)
+        self.x_r = torch.zeros(1, 3, dtype=torch.float64)
+        self.xd_r, self.xd_prev, self.u = torch.zeros_like(self.x_r), torch.zeros_like(self.x_r), torch.zeros_like(self.x_r)
+
+    def set_law(self, L: torch.Tensor) -> None:
+        self.loop.admittance.set_law(L)
+
+    def new_episode(self) -> None:
+        self.loop.admittance.reset_history()
+
+    def _tcp(self, q: torch.Tensor, qd: torch.Tensor):
+        p, _, J6 = self.loop.panda.fk_jacobian(q)
+        return p - self.p_home, (J6[..., :3, :] @ qd[..., None])[..., 0]
+
+    def step(self, k: int, q: torch.Tensor, qd: torch.Tensor, s: torch.Tensor, explore: Optional[torch.Tensor]) -> StepOut:
+        """Step k at the true plant state q, q̇ (1, n), exosystem s (1, 3, 2); ``explore`` (3,) at an outer
+        sample (the exploration, zeros outside the collect phase), None between outer samples."""
+        lp = self.loop
+        o, dt, adm = lp.cfg.outer, lp.dt, lp.admittance
+        x, xd = self._tcp(q, qd)
+        xdd = (xd - self.xd_prev) / dt  # the previous step's TCP acceleration (MuJoCo: q̇⁺ = q̇ + dt q̈)
+        self.xd_prev = xd
+        F_true, F_meas = lp.scenario.forces(x, xd, xdd, s)
+        x_m, xd_m = x, xd  # the TCP as the controller measures it (y of outer.output = measured)
+        if lp.sensor is not None:  # the controller's view; the world above acts on the true state
+            q, qd, F_meas = lp.sensor(q, qd, F_meas)
+            if o.output == "measured":
+                x_m, xd_m = self._tcp(q, qd)
+        if lp.force_estimate is not None:  # force hook: the estimate replaces the wrist reading
+            F_meas = lp.force_estimate(q, qd)
+        F_raw = F_meas
+        if lp.force_bias is not None:  # the calibrated bias at the measured TCP offset
+            F_meas = lp.force_bias(F_meas, lp.panda.fk(q)[0] - self.p_home)
+        y = torch.stack([self.xd_r, self.x_r, s[..., 0]] if o.output == "reference" else [xd_m, x_m, s[..., 0]], -1)
+        if explore is not None:  # outer sample: y_k, then u_k held for h (zero-order hold)
+            self.u = adm.outer_step(y, explore[None])
+        x_r_k, xd_r_k = self.x_r, self.xd_r
+        self.x_r, self.xd_r, xdd_r = adm.admittance.step(self.x_r, self.xd_r, F_meas, self.u, dt)
+        q_r, qd_r, qdd_r = self.ik.step(self.p_home + x_r_k, xd_r_k, xdd_r, dt)
+        tau_cmd, diag = lp.controller(q, qd, q_r, qd_r, qdd_r, F_meas)
+        tau, _ = lp.saturation(tau_cmd)
+        sent, applied, clipped = lp.command(tau, qd) if lp.command is not None else (tau, tau, None)
+        lp.controller.adapt(diag, dt)
+        return StepOut(F_true, F_raw, F_meas, x, xd, y, self.u, x_r_k, xd_r_k, q_r, diag.z1, diag.margin, diag.inside,
+                       diag.nn_out, tau_cmd, tau, sent, applied, clipped)
+
+    def after_plant(self, applied: torch.Tensor) -> None:
+        """After MuJoCo's step with ``applied``: the estimate's link-side torque sensors read what the links got."""
+        lp = self.loop
+        if lp.force_estimate is not None:
+            lp.force_estimate.sense_torque(applied, lp.plant.joint_losses())
+
+    def weight_norm(self) -> torch.Tensor:
+        return self.loop.compensator.weight_norm()
+
+    def finish(self) -> None:
+        """After the run: nothing to hand back (the loop's objects are the state)."""
+
+
+def compile_cache_dir() -> Path:
+    """Where the compiled engine's code is cached: ``$TORCH_HRI_CACHE_DIR``, else ``$XDG_CACHE_HOME/torch-hri``,
+    else ``~/.cache/torch-hri``; Inductor's cache is its ``inductor/`` folder (``TORCHINDUCTOR_CACHE_DIR``, unless
+    the user set that)."""
+    root = os.environ.get("TORCH_HRI_CACHE_DIR")
+    if not root:
+        xdg = os.environ.get("XDG_CACHE_HOME")
+        root = str(Path(xdg) / "torch-hri") if xdg else str(Path.home() / ".cache" / "torch-hri")
+    return Path(root).expanduser()
+
+
+def compiled_engine_refusal(loop: "DoubleLoop") -> Optional[str]:
+    """Why the compiled engine cannot run this loop (one line), or None when it can."""
+    from ..robots.panda import Panda
+
+    cfg = loop.cfg
+    if not isinstance(loop.panda, Panda) or loop.panda.n_dof != 7:
+        return f"the compiled engine carries the Panda's model only; {type(loop.panda).__name__} runs eager"
+    if cfg.sensing.estimates_force and cfg.sensing.bias_calibration:
+        return "sensing.bias_calibration: the compiled step does not carry the calibration; it runs eager"
+    return None
+
+
+class CompiledEngine:
+    """The step of the module docstring as one compiled :class:`~torch_hri.deploy.engine.DemoStepModule`.
+
+    Args:
+        loop: the :class:`DoubleLoop` (its config, nominal Panda, plant and scenario; check
+            :func:`compiled_engine_refusal` first).
+        compile: False keeps the module eager (the twin the check compares with, and tests).
+        quiet: no message while compiling.
+    """
+
+    name = "compiled"
+
+    def __init__(self, loop: "DoubleLoop", compile: bool = True, quiet: bool = False) -> None:
+        why = compiled_engine_refusal(loop)
+        if why is not None:
+            raise ValueError(f"engine: {why}")
+        from ..deploy.controller import DeployedDoubleLoop
+        from ..deploy.engine import DemoStepModule
+        from ..deploy.force_estimate import build_force_estimate_module
+        from ..robots.panda_module import PandaModule
+        from ..sim.sensing import command_path
+
+        self.loop = loop
+        cfg, plant = loop.cfg, loop.plant
+        pm = PandaModule(loop.panda)
+        sensor, command, _ = command_path(cfg.sensing, plant, 7)
+        estimate = build_force_estimate_module(cfg.sensing, loop.panda, plant, pm)
+        deployed = DeployedDoubleLoop(cfg, panda=pm, dt=loop.dt, sensor=sensor, command=command,
+                                      force_estimate=estimate)
+        self.module = DemoStepModule(deployed, cfg, loop.scenario.human.cfg.noise_std)
+        self.eager_twin = copy.deepcopy(self.module)  # before any compile: the check's reference
+        self.compile_s = 0.0
+        self.compiled = compile
+        self._fn = self.module
+        if compile:
+            cache = compile_cache_dir() / "inductor"
+            os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", str(cache))
+            self.cache = Path(os.environ["TORCHINDUCTOR_CACHE_DIR"])
+            if not quiet:
+                print(f"engine: compiling the double loop's step with torch.compile (cached in {self.cache}; "
+                      f"the first time about a minute)", file=sys.stderr, flush=True)
+            self._fn = torch.compile(self.module, dynamic=False, fullgraph=True, options={"cpp_wrapper": True})
+        # the compiled step's inputs, one tensor each, filled in place: a guard of the compiled code fails (and
+        # it recompiles) on another stride, or when two inputs are the same tensor object
+        f64 = dict(dtype=torch.float64)
+        self._in = {"q": torch.zeros(1, 7, **f64), "qd": torch.zeros(1, 7, **f64),
+                    "k": torch.zeros((), dtype=torch.int64), "s": torch.zeros(1, 3, 2, **f64),
+                    "e": torch.zeros(1, 3, **f64), "n": torch.zeros(1, 3, **f64),
+                    "tau": torch.zeros(1, 7, **f64), "loss": torch.zeros(1, 7, **f64)}
+
+    def twin(self) -> "CompiledEngine":
+        """An engine on the uncompiled twin of this module (same numbers up to the compiler's round-off)."""
+        other = copy.copy(self)
+        other.module = other._fn = copy.deepcopy(self.eager_twin)
+        other._in = {k: v.clone() for k, v in self._in.items()}
+        other.compiled = False
+        other.name = "compiled (eager twin)"
+        return other
+
+    def start(self, q0: torch.Tensor) -> None:
+        if self.compiled and self.compile_s == 0.0:  # compile now (the first call), outside the timed loop
+            t0 = time.perf_counter()
+            with torch.no_grad():
+                self._call(0, q0, torch.zeros_like(q0), torch.zeros(1, 3, 2, dtype=torch.float64), None)
+            self.compile_s = time.perf_counter() - t0
+        self.module.reset()
+        self.module.set_law(self.loop.admittance.L)
+        for name in ("tau", "loss"):
+            self._in[name].zero_()
+
+    def set_law(self, L: torch.Tensor) -> None:
+        self.loop.admittance.set_law(L)  # the loop's record of the law (checkpoint, replays)
+        self.module.set_law(L)
+
+    def new_episode(self) -> None:
+        """Nothing: the module clears its windows at a segment boundary itself (from k)."""
+
+    def _call(self, k: int, q, qd, s, explore):
+        scen, x = self.loop.scenario, self._in
+        if scen.human.cfg.noise_std > 0:  # the draw DemoScenario.forces makes (SimulatedHuman.force)
+            x["n"].copy_(torch.randn((1, 3), dtype=torch.float64, generator=scen.generator))
+        if explore is None:
+            x["e"].zero_()
+        else:
+            x["e"].copy_(explore[None])
+        x["q"].copy_(q)
+        x["qd"].copy_(qd)
+        x["k"].fill_(k)
+        x["s"].copy_(s)
+        return self._fn(x["q"], x["qd"], x["k"], x["s"], x["e"], x["n"], x["tau"], x["loss"])
+
+    def step(self, k: int, q: torch.Tensor, qd: torch.Tensor, s: torch.Tensor, explore: Optional[torch.Tensor]) -> StepOut:
+        (F_true, x, xd, applied, sent, clipped, tau, tau_cmd, F, y, u, x_r, xd_r, q_r, z1, margin, inside, nn_out,
+         _) = self._call(k, q, qd, s, explore)
+        return StepOut(F_true, F, F, x, xd, y, u, x_r, xd_r, q_r, z1, margin, inside, nn_out, tau_cmd, tau, sent,
+                       applied, clipped if self.loop.command is not None else None)
+
+    def after_plant(self, applied: torch.Tensor) -> None:
+        """Keep the applied torque and the plant's losses for the estimate's reading at the next step."""
+        self._in["tau"].copy_(applied)
+        if self.module.loop.force_estimate is not None:
+            self._in["loss"].copy_(self.loop.plant.joint_losses())
+
+    def _compensator(self):
+        return self.module.loop._compensators
+
+    def weight_norm(self) -> torch.Tensor:
+        return self._compensator().weight_norm()
+
+    def finish(self) -> None:
+        """Hand the network's weights back to the loop's compensator (its checkpoint and replays read them)."""
+        src, dst = self._compensator(), self.loop.compensator
+        for name in ("W", "W_f"):
+            if getattr(dst, name, None) is not None and getattr(src, name, None) is not None:
+                setattr(dst, name, getattr(src, name).detach().clone())
+
+
+def default_engine() -> str:
+    """The default of ``--engine``: ``$TORCH_HRI_ENGINE`` when it names one of :data:`ENGINES`, else ``compiled``."""
+    name = os.environ.get("TORCH_HRI_ENGINE", "").strip()
+    return name if name in ENGINES else "compiled"
+
+
+def select_engine(loop: "DoubleLoop", name: str, quiet: bool = False) -> dict:
+    """Put engine ``name`` on ``loop`` and, for ``compiled``, compile it and check it against its eager twin over the
+    first :data:`CHECK_STEPS` steps (:meth:`DoubleLoop.engine_check`); a compiled step that fails the check is not
+    used: the loop runs eager and the record says why. Prints one line per event unless ``quiet``. Returns what
+    result.json keeps under ``engine``: ``{"requested", "used", "note", "compile_s", "cache_dir", "check"}``."""
+    say = (lambda line: None) if quiet else (lambda line: print(line, file=sys.stderr, flush=True))  # noqa: E731
+    note = loop.use_engine(name, quiet=quiet)
+    if note is not None:
+        say(f"engine: {note}")
+    rec = {"requested": name, "used": loop.engine.name, "note": note, "compile_s": None, "cache_dir": None,
+           "check": None}
+    if isinstance(loop.engine, CompiledEngine):
+        eng = loop.engine
+        check = loop.engine_check()
+        rec.update(compile_s=eng.compile_s, cache_dir=str(eng.cache), check=check)
+        verdict = "ok" if check["ok"] else "FAILED"
+        say(f"engine: compiled in {eng.compile_s:.1f} s; against eager over the first {check['steps']} steps: max |Δq| "
+            f"{check['max_abs_dq']:.2g} rad, max |Δτ| {check['max_abs_dtau']:.2g} N·m ({verdict}; bounds "
+            f"{CHECK_TOL_Q:g} rad, {CHECK_TOL_TAU:g} N·m)")
+        if not check["ok"]:
+            loop.use_engine("eager")
+            rec.update(used="eager", note="the compiled step failed its check against eager; the run is eager")
+            say("engine: the compiled step failed its check against eager; running eager")
+    return rec
