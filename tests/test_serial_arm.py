@@ -174,7 +174,9 @@ BAD = {
     "free joint": ('<body name="b"><freejoint/><inertial pos="0 0 0" mass="1" diaginertia="1 1 1"/></body>', "free joint"),
     "no actuator": ('<body name="b"><joint name="j" range="-1 1"/><inertial pos="0 0 0" mass="1" diaginertia="1 1 1"/>'
                     '<site name="tcp"/></body>', "has no actuator"),
-    "no range": ('<body name="b"><joint name="j"/><inertial pos="0 0 0" mass="1" diaginertia="1 1 1"/></body>', "has no range"),
+    # a hinge without a range is a continuous joint now (tests/test_shipped_arms.py); a ball joint is refused
+    "ball": ('<body name="b"><joint name="j" type="ball"/><inertial pos="0 0 0" mass="1" diaginertia="1 1 1"/></body>',
+             "ball joint"),
     "slide": ('<body name="b"><joint name="j" type="slide" range="-1 1"/><inertial pos="0 0 0" mass="1" diaginertia="1 1 1"/></body>',
               "slide joint"),
     "branch": ('<body name="b"><joint name="j" range="-1 1"/><inertial pos="0 0 0" mass="1" diaginertia="1 1 1"/><site name="tcp"/></body>'
@@ -186,7 +188,7 @@ BAD = {
 @pytest.mark.parametrize("case", sorted(BAD))
 def test_undrivable_files_are_refused_in_one_line(tmp_path, case):
     body, msg = BAD[case]
-    act = '<actuator><motor joint="j" ctrlrange="-1 1"/></actuator>' if case in ("branch", "no range") else ""
+    act = '<actuator><motor joint="j" ctrlrange="-1 1"/></actuator>' if case == "branch" else ""
     p = tmp_path / "arm.xml"
     p.write_text(f'<mujoco><worldbody>{body}</worldbody>{act}</mujoco>')
     with pytest.raises(ValueError) as e:

@@ -145,6 +145,9 @@ class ABLFConfig:
     # "constant": the k_a, k_b above, each shrunk so that q_r ± bound stays inside the limits along the task
     bounds: str = "joint_limits"
     bound_margin: float = 0.05  # rad kept between the barrier and the joint limits
+    # a continuous joint (a hinge without a range) has no limits for eq. 39: its barrier keeps the constant bound
+    # -continuous_bound < z1 < continuous_bound around the reference (null: derived, torch_hri.inner.defaults)
+    continuous_bound: Optional[float] = None  # rad, constant barrier bound of a joint without limits; null: derived
     # bounded virtual control |α − q̇_r| <= t_max [rad/s] (scalar or per joint; null: eq. 35 unbounded) and
     # no adaptation while |z2| > freeze_above [rad/s] (null: always), torch_hri.inner.bounded_ablf
     t_max: Optional[float | list[float]] = None  # rad/s
@@ -212,6 +215,10 @@ class PandaTrackingConfig:
                 raise ValueError(f"{name}.ablf.bounds: expected 'joint_limits' or 'constant', got {s.ablf.bounds!r}")
             if not s.ablf.bound_margin >= 0:
                 raise ValueError(f"{name}.ablf.bound_margin: must be >= 0, got {s.ablf.bound_margin}")
+            cb = s.ablf.continuous_bound
+            if cb is not None and not (isinstance(cb, (int, float)) and math.isfinite(cb) and cb > 0):
+                raise ValueError(f"{name}.ablf.continuous_bound: must be a finite bound > 0 rad (or null: derived), "
+                                 f"got {cb!r}")
             if s.ablf.freeze_above is not None and s.ablf.t_max is None:
                 raise ValueError(f"{name}.ablf.freeze_above: unused without {name}.ablf.t_max (the adaptation gate "
                                  f"belongs to the bounded virtual control); set {name}.ablf.t_max or remove it")
@@ -256,7 +263,7 @@ def resolve_config(cfg: PandaTrackingConfig, robot, dt: float) -> tuple[PandaTra
     Raises:
         ValueError: a per-joint list of the wrong length (naming the key).
     """
-    from torch_hri.inner.defaults import derive_gains
+    from torch_hri.inner.defaults import derive_continuous_bound, derive_gains
 
     cfg = copy.deepcopy(cfg)
     n = robot.n_dof
@@ -272,28 +279,35 @@ def resolve_config(cfg: PandaTrackingConfig, robot, dt: float) -> tuple[PandaTra
         elif len(cur) != n:
             raise ValueError(f"{key}: expected {n} values (one per joint of the robot), got {len(cur)}")
 
-    def gains(margin: float):
+    def gains(margin: float, cb: float | None = None):
         nonlocal g
-        if g is None or g[0] != margin:
-            g = (margin, derive_gains(robot, dt, bound_margin=margin))
+        if g is None or g[0] != (margin, cb):
+            g = ((margin, cb), derive_gains(robot, dt, bound_margin=margin, continuous_bound=cb))
         return g[1]
 
+    # a continuous joint (±inf limits) gets a constant barrier bound: derived per settings block when null
+    continuous = bool((~(torch.isfinite(robot.q_min) & torch.isfinite(robot.q_max))).any())
+    for name in ("tuned", "paper"):
+        ab = getattr(cfg, name).ablf
+        if continuous and ab.continuous_bound is None:
+            ab.continuous_bound = derive_continuous_bound(robot, ab.bound_margin)
+            derived[f"{name}.ablf.continuous_bound"] = float(f"{ab.continuous_bound:.6g}")
     fill(cfg.sim, "z1_0", "sim.z1_0", [0.0] * n)
-    m0 = cfg.tuned.ablf.bound_margin
-    fill(cfg.pd, "K", "pd.K", lambda: gains(m0).K.tolist())
-    fill(cfg.pd, "D", "pd.D", lambda: gains(m0).D.tolist())
-    fill(cfg.pid, "K_I", "pid.K_I", lambda: gains(m0).K_I.tolist())
+    m0, c0 = cfg.tuned.ablf.bound_margin, cfg.tuned.ablf.continuous_bound
+    fill(cfg.pd, "K", "pd.K", lambda: gains(m0, c0).K.tolist())
+    fill(cfg.pd, "D", "pd.D", lambda: gains(m0, c0).D.tolist())
+    fill(cfg.pid, "K_I", "pid.K_I", lambda: gains(m0, c0).K_I.tolist())
     for name in ("paper", "tuned"):
         st = getattr(cfg, name)
-        mg = st.ablf.bound_margin
-        fill(st.ablf, "k_i", f"{name}.ablf.k_i", lambda: gains(mg).k_i.tolist())
-        fill(st.ablf, "K2", f"{name}.ablf.K2", lambda: gains(mg).K2.tolist())
+        mg, cg = st.ablf.bound_margin, st.ablf.continuous_bound
+        fill(st.ablf, "k_i", f"{name}.ablf.k_i", lambda: gains(mg, cg).k_i.tolist())
+        fill(st.ablf, "K2", f"{name}.ablf.K2", lambda: gains(mg, cg).K2.tolist())
         if st.ablf.bounds == "constant":  # with joint-limit bounds k_a, k_b stay null: they are not used
             limits = "the distance from the reference to the margined joint limits along the task"
             fill(st.ablf, "k_a", f"{name}.ablf.k_a", [math.inf] * n, limits)
             fill(st.ablf, "k_b", f"{name}.ablf.k_b", [math.inf] * n, limits)
-        fill(st.adaptive_nn, "k", f"{name}.adaptive_nn.k", lambda: gains(mg).k.tolist())
-        fill(st.adaptive_nn, "K2", f"{name}.adaptive_nn.K2", lambda: gains(mg).K2.tolist())
+        fill(st.adaptive_nn, "k", f"{name}.adaptive_nn.k", lambda: gains(mg, cg).k.tolist())
+        fill(st.adaptive_nn, "K2", f"{name}.adaptive_nn.K2", lambda: gains(mg, cg).K2.tolist())
     return cfg, derived
 
 
@@ -366,7 +380,8 @@ def make_plant(cfg: PandaTrackingConfig, batch: int = 1, seed: int | None = None
     if kinematics is not None:
         # a file path lets MuJoCo resolve meshes and includes next to it; Panda keeps only its text
         path = getattr(kinematics, "path", None)
-        src = {"path": path} if path is not None else {"xml": kinematics.xml}
+        src = ({"path": path, "no_meshes": getattr(kinematics, "no_meshes", False)} if path is not None
+               else {"xml": kinematics.xml})
     return MujocoPlant(batch, **src, perturbation=s.perturbation(), seed=s.seed if seed is None else seed,
                        kinematics=kinematics)
 

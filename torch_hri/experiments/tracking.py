@@ -1,14 +1,19 @@
 """The Table II comparison on any serial arm from its model file: PD vs PID vs adaptive NN vs ABLF + NN.
 
-    python -m eval.tracking --robot FILE.xml --out DIR [--tcp SITE] [--config FILE.yaml] [--set key=value ...]
+    python -m eval.tracking --robot FILE.xml --out DIR [--tcp SITE] [--no-meshes] [--config FILE.yaml] [--set key=value ...]
     torch-hri tracking --robot FILE.xml --out DIR ...
 
-The arm file (MJCF with an actuator per joint) must satisfy :mod:`torch_hri.robots.arm_spec`: hinge
-joints only, each with a range and an actuator with a force or control range, one serial chain to
-the TCP. A file that lacks any of these is refused with one line saying what it lacks. Conventions:
-the TCP is the site ``--tcp`` names, else a site ``tcp``, else ``attachment_site``, else the origin
-of the last body; the home pose is the keyframe ``home``, else the middle of the joint ranges;
-torque limits come from the actuators.
+The arm file (MJCF, e.g. a MuJoCo Menagerie arm as it ships, gripper included) must satisfy
+:mod:`torch_hri.robots.arm_spec`: the arm is the chain from the world to the TCP, of hinge joints,
+each with an actuator with a force or control range (position servos are driven as torque motors);
+every other joint (a gripper's) is held at home in the plant and its mass rides on the arm's model;
+a hinge without a range is a continuous joint (constant barrier bound ``ablf.continuous_bound``).
+A file that cannot be driven is refused with one line saying why. Conventions: the TCP is the site
+``--tcp`` names, else a site ``tcp``, ``attachment_site``, ``link_tcp`` / ``*_tcp``, ``*grip*`` /
+``*pinch*``, else the flange (the arm's last body); the home pose is the keyframe ``home``, else the
+middle of the joint ranges; torque limits come from the actuators. Missing visual mesh files are
+dropped with a warning (``--no-meshes``: all meshes); a missing mesh that gives a body its inertia is
+an error.
 
 The controllers' model is a :class:`~torch_hri.robots.SerialArm` of the file (pytorch-kinematics
 frames, dynamics from the parsed inertials); the plant is the same file in MuJoCo, perturbed as
@@ -24,7 +29,8 @@ With ``--config configs/panda_tracking.yaml --robot assets/panda.xml`` it runs e
 agree to round-off). result.json has the per-controller keys of ``eval.panda_tracking`` and a
 ``robot`` record (file, joints, TCP, which defaults were derived and their values). A controller
 that fails is recorded as failed by name and the run exits with status 3 after writing the others'
-results (:mod:`torch_hri.experiments.arm_tracking`).
+results (:mod:`torch_hri.experiments.arm_tracking`). The ``robot`` record also lists ``arm_joints``,
+``held_joints`` (with ``held_modes``), ``continuous_joints`` and ``replaced_servos``.
 """
 
 from __future__ import annotations
@@ -64,16 +70,20 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     parser = experiment_parser(prog or "python -m eval.tracking", __doc__, plugins=True, config=PandaTrackingConfig,
                                defaults=robot_agnostic_config,
                                defaults_label="the robot-agnostic config, per-joint values null: derived from --robot")
-    parser.add_argument("--robot", required=True, help="MJCF file of the arm (hinge joints, an actuator per joint)")
+    parser.add_argument("--robot", required=True, help="MJCF file of the arm (the hinge chain world -> TCP, an "
+                        "actuator per arm joint; a gripper's joints are held at home)")
     parser.add_argument("--tcp", default=None, help="TCP site (or body) name; default: site 'tcp', "
-                        "else 'attachment_site', else the last body")
+                        "else 'attachment_site', 'link_tcp' / '*_tcp', '*grip*' / '*pinch*', else the flange "
+                        "(the arm's last body)")
+    parser.add_argument("--no-meshes", action="store_true", help="compile the robot file without its mesh geoms "
+                        "(missing visual meshes are dropped with a warning anyway)")
     args = parser.parse_args(argv)
     if args.config is None:
         cfg = with_plugins(apply_overrides(robot_agnostic_config(), args.overrides), args)
     else:
         cfg = config_from_args(PandaTrackingConfig, args)
     cfg.validate()
-    robot = SerialArm.from_file(resolve_asset(args.robot), tcp=args.tcp)
+    robot = SerialArm.from_file(resolve_asset(args.robot), tcp=args.tcp, no_meshes=args.no_meshes)
     if robot.xml is None:
         raise ValueError(f"--robot: '{args.robot}' is a URDF, which gives the model but no actuators to simulate; "
                          f"eval.tracking needs an MJCF file with one actuator per joint")
@@ -83,5 +93,8 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
               file=sys.stderr)
     info = {"home_source": robot.spec.home_source, "velocity_limit_source": robot.spec.velocity_limit_source,
             "torque_limit": robot.torque_limit.tolist(), "torque_limit_source": robot.spec.torque_limit_source,
+            "arm_joints": list(robot.spec.arm_joints), "held_joints": list(robot.spec.held_joints),
+            "held_modes": list(robot.spec.held_modes), "continuous_joints": list(robot.spec.continuous_joints),
+            "replaced_servos": list(robot.spec.replaced_servos), "no_meshes": bool(args.no_meshes),
             "config": "robot-agnostic default" if args.config is None else str(args.config)}
     return run_experiment(cfg, robot, args.out, args.overwrite, "tracking", robot_info=info)

@@ -8,13 +8,16 @@ The tracking error ``z1 = q − q_r`` (eq. 36 context) must stay in ``−k_a < z
     ∂V1/∂z1i = c_i = z1i^{2p−1} / (κ_i^{2p} − z1i^{2p})                       (41)
 
 Bounds are constant by default. With joint limits ``lower, upper`` they are time-varying as in
-eq. 39: ``k_a = q_r − lower``, ``k_b = upper − q_r`` (their rates are ``±q̇_r``).
+eq. 39: ``k_a = q_r − lower``, ``k_b = upper − q_r`` (their rates are ``±q̇_r``). A joint without
+limits (a continuous joint: ``lower = −inf``, ``upper = +inf``) keeps constant bounds ``k_a, k_b``
+around the reference among time-varying ones (``constant``; its rates are 0).
 
 Shapes: ``z1, q_r: (..., n)``; ``k_a, k_b: (n,)`` or ``(..., n)``; values ``(...,)``.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Optional, Sequence, Tuple
 
 import torch
@@ -36,6 +39,18 @@ def _vec(name: str, x, n: Optional[int], dtype) -> torch.Tensor:
     return t
 
 
+def _limits(name: str, x, n: int, dtype, fixed: Optional[torch.Tensor]) -> torch.Tensor:
+    """Joint limits (n,): finite, except ±inf allowed on the ``fixed`` (constant-bound) joints."""
+    if fixed is None:
+        return _vec(name, x, n, dtype)
+    t = torch.as_tensor(x, dtype=dtype).clone()
+    if t.dim() != 1 or t.shape[0] != n:
+        raise ValueError(f"{name}: expected shape ({n},), got {tuple(t.shape)}")
+    if bool(torch.isnan(t).any()) or not bool((torch.isfinite(t) | fixed).all()):
+        raise ValueError(f"{name}: must be finite on the joints with limits, got {t.tolist()}")
+    return t
+
+
 class AsymmetricBarrier(nn.Module):
     """Per-joint asymmetric bounds ``−k_a < z1 < k_b`` with exponent p (eq. 39).
 
@@ -46,6 +61,8 @@ class AsymmetricBarrier(nn.Module):
         lower, upper: optional joint limits (n,) making the bounds time-varying (eq. 39):
             ``k_a = q_r − lower``, ``k_b = upper − q_r``.
         n_dof: number of joints when scalars are given.
+        constant: with ``lower, upper``: (n,) bool, the joints whose bounds stay ``k_a, k_b`` (continuous
+            joints; their limits may be ±inf); None: every joint follows its limits.
     """
 
     def __init__(
@@ -57,6 +74,7 @@ class AsymmetricBarrier(nn.Module):
         upper: Optional[Sequence[float] | torch.Tensor] = None,
         n_dof: Optional[int] = None,
         dtype: torch.dtype = torch.float64,
+        constant: Optional[Sequence[bool] | torch.Tensor] = None,
     ) -> None:
         super().__init__()
         if not isinstance(p, int) or isinstance(p, bool) or p < 1:
@@ -79,14 +97,27 @@ class AsymmetricBarrier(nn.Module):
         if self.time_varying:
             if lower is None or upper is None:
                 raise ValueError("lower, upper: give both joint limits for time-varying bounds (eq. 39)")
-            lo, up = _vec("lower", lower, n, dtype), _vec("upper", upper, n, dtype)
-            if not bool((up > lo).all()):
+            fixed = None
+            if constant is not None:
+                fixed = torch.as_tensor(constant, dtype=torch.bool).clone()
+                if fixed.shape != (n,):
+                    raise ValueError(f"constant: expected shape ({n},), got {tuple(fixed.shape)}")
+            lo, up = _limits("lower", lower, n, dtype, fixed), _limits("upper", upper, n, dtype, fixed)
+            free = torch.zeros(n, dtype=torch.bool) if fixed is None else fixed
+            if not bool(((up > lo) | free).all()):
                 raise ValueError(f"upper: must exceed lower on every joint, got lower={lo.tolist()} upper={up.tolist()}")
             self.register_buffer("lower", lo)
             self.register_buffer("upper", up)
+            if fixed is not None and bool(fixed.any()):
+                self.register_buffer("moving", ~fixed)
+            else:
+                self.moving = None
         else:
+            if constant is not None:
+                raise ValueError("constant: only used with joint limits (lower, upper); every bound is constant here")
             self.lower = None
             self.upper = None
+            self.moving = None
 
     @classmethod
     def constant(cls, k_a, k_b, p: int = 1, dtype: torch.dtype = torch.float64) -> "AsymmetricBarrier":
@@ -100,17 +131,31 @@ class AsymmetricBarrier(nn.Module):
 
     @classmethod
     def from_joint_limits(cls, q_min, q_max, margin: float = 0.0, p: int = 1,
-                          dtype: torch.dtype = torch.float64) -> "AsymmetricBarrier":
+                          dtype: torch.dtype = torch.float64,
+                          continuous_bound: Optional[float] = None) -> "AsymmetricBarrier":
         """The time-varying bounds of eq. 39 from joint limits: ``k_a = q_r − (q_min + margin)``,
         ``k_b = (q_max − margin) − q_r``, so q stays ``margin`` rad inside ``[q_min, q_max]`` ((n,) each).
 
-        Raises ValueError for a negative margin or limits that the margin leaves empty.
+        A joint whose limits are infinite (a continuous joint) gets the constant bounds
+        ``k_a = k_b = continuous_bound`` [rad] around the reference instead.
+
+        Raises ValueError for a negative margin, limits that the margin leaves empty, or an unlimited
+        joint without a finite ``continuous_bound`` > 0.
         """
         if not margin >= 0:
             raise ValueError(f"margin: must be >= 0, got {margin}")
         lo = torch.as_tensor(q_min, dtype=dtype) + margin
         hi = torch.as_tensor(q_max, dtype=dtype) - margin
         n = lo.shape[-1]
+        free = ~(torch.isfinite(lo) & torch.isfinite(hi))
+        if bool(free.any()):
+            j = int(free.nonzero()[0])
+            if continuous_bound is None or not math.isfinite(continuous_bound) or not continuous_bound > 0:
+                raise ValueError(f"continuous_bound: joint {j} has no limits (a continuous joint); give the constant "
+                                 f"bound [rad] its barrier keeps around the reference (finite, > 0), got "
+                                 f"{continuous_bound!r}")
+            k = torch.where(free, torch.full((n,), float(continuous_bound), dtype=dtype), torch.ones(n, dtype=dtype))
+            return cls(k, k.clone(), p, lo, hi, dtype=dtype, constant=free)
         # k_a, k_b are not read with time-varying bounds: ones only give the buffers their shape
         return cls(torch.ones(n, dtype=dtype), torch.ones(n, dtype=dtype), p, lo, hi, dtype=dtype)
 
@@ -122,12 +167,19 @@ class AsymmetricBarrier(nn.Module):
         if lower is not None and upper is not None:
             if q_r is None:
                 raise ValueError("q_r: required for time-varying bounds (eq. 39)")
+            moving = self.moving
+            if moving is not None:  # continuous joints keep k_a, k_b (their ±inf limits are never read)
+                return torch.where(moving, q_r - lower, self.k_a), torch.where(moving, upper - q_r, self.k_b)
             return q_r - lower, upper - q_r
         else:
             return self.k_a, self.k_b
 
     def bound_rates(self, qd_r: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
-        """(k̇_a, k̇_b) = (q̇_r, −q̇_r) for time-varying bounds: (..., n)."""
+        """(k̇_a, k̇_b) = (q̇_r, −q̇_r) for time-varying bounds (0 on the ``constant`` joints): (..., n)."""
+        moving = self.moving
+        if moving is not None:
+            zero = torch.zeros_like(qd_r)
+            return torch.where(moving, qd_r, zero), torch.where(moving, -qd_r, zero)
         return qd_r, -qd_r
 
     def kappa(self, z1: torch.Tensor, k_a: torch.Tensor, k_b: torch.Tensor) -> torch.Tensor:

@@ -37,14 +37,24 @@ def make_barrier(robot, cfg, ref) -> AsymmetricBarrier:
     ``cfg.bounds == "joint_limits"``: the time-varying bounds of eq. (39) from the joint limits less
     ``bound_margin`` (:meth:`AsymmetricBarrier.from_joint_limits`). ``"constant"``: ``k_a``, ``k_b``
     [rad] (resolved: no nulls), each shrunk to the smallest distance from ``ref.q_r`` (T, n) to the
-    margined limits along the task (:meth:`AsymmetricBarrier.constant`).
+    margined limits along the task (:meth:`AsymmetricBarrier.constant`). Either way a joint without
+    limits (±inf: a continuous joint) keeps the constant bound ``cfg.continuous_bound`` [rad] around
+    the reference (at most ``k_a``/``k_b`` with constant bounds); it must be set (resolved) then.
     """
+    cb = getattr(cfg, "continuous_bound", None)
     if cfg.bounds == "joint_limits":
-        return AsymmetricBarrier.from_joint_limits(robot.q_min, robot.q_max, cfg.bound_margin)
+        return AsymmetricBarrier.from_joint_limits(robot.q_min, robot.q_max, cfg.bound_margin, continuous_bound=cb)
     lo = robot.q_min + cfg.bound_margin
     hi = robot.q_max - cfg.bound_margin
     ka = torch.minimum(torch.tensor(cfg.k_a, dtype=torch.float64), (ref.q_r - lo).amin(0))
     kb = torch.minimum(torch.tensor(cfg.k_b, dtype=torch.float64), (hi - ref.q_r).amin(0))
+    free = ~(torch.isfinite(torch.as_tensor(lo)) & torch.isfinite(torch.as_tensor(hi)))
+    if bool(free.any()):
+        if cb is None:
+            raise ValueError(f"ablf.continuous_bound: joint {int(free.nonzero()[0])} has no limits (a continuous "
+                             f"joint); set the constant bound [rad] its barrier keeps around the reference")
+        ka = torch.where(free, ka.clamp(max=cb), ka)
+        kb = torch.where(free, kb.clamp(max=cb), kb)
     return AsymmetricBarrier.constant(ka, kb)
 
 

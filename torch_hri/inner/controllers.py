@@ -212,7 +212,8 @@ VirtualControl.__doc__ = """The ABLF virtual control (eqs 35–36) and the barri
 
 
 def virtual_control(q: Tensor, qd: Tensor, q_r: Tensor, qd_r: Tensor, qdd_r: Tensor, k_i: Tensor, k_a: Tensor,
-                    k_b: Tensor, p: int = 1, time_varying: bool = False) -> VirtualControl:
+                    k_b: Tensor, p: int = 1, time_varying: bool = False,
+                    moving: Optional[Tensor] = None) -> VirtualControl:
     """The ABLF virtual control of eq. 35 with analytic α̇, and the barrier terms of eq. 46.
 
     ::
@@ -232,6 +233,8 @@ def virtual_control(q: Tensor, qd: Tensor, q_r: Tensor, qd_r: Tensor, qdd_r: Ten
             ``barrier.bounds(q_r)`` of an :class:`~torch_hri.inner.barrier.AsymmetricBarrier`.
         p: the barrier's exponent (``barrier.p``).
         time_varying: the bounds move with q_r (``barrier.time_varying``).
+        moving: (n,) bool, with ``time_varying``: the joints whose bounds move (``barrier.moving``; the
+            others, continuous joints, keep constant bounds: Ṫ = ∂T/∂z1 (q̇ − q̇_r) there); None: all.
 
     Returns:
         :class:`VirtualControl` (z1, z2, α, α̇, T, Ṫ and the barrier terms c, s, den, κ^{2p}, gap).
@@ -248,6 +251,8 @@ def virtual_control(q: Tensor, qd: Tensor, q_r: Tensor, qd_r: Tensor, qdd_r: Ten
         # eq. 39 bounds move with q_r: k̇_a = q̇_r, k̇_b = −q̇_r, so the extra term
         # k z1 (b k̇_a + a k̇_b) = k z1 (b − a) q̇_r and Ṫ = ∂T/∂z1 (q̇ − q̇_r) + k z1 (b − a) q̇_r
         Tdot = torch.addcmul(dT * qd, kab, qd_r, value=-1.0)
+        if moving is not None:
+            Tdot = torch.where(moving, Tdot, dT * (qd - qd_r))
     else:
         Tdot = dT * (qd - qd_r)
     alpha = qd_r - T
@@ -355,7 +360,7 @@ class _ABLFMixin(_GainsMixin):
         k, K2 = self._gains()
         bar = self.barrier
         ka, kb = bar.bounds(q_r)
-        vc = virtual_control(q, qd, q_r, qd_r, qdd_r, k, ka, kb, bar.p, bar.time_varying)
+        vc = virtual_control(q, qd, q_r, qd_r, qdd_r, k, ka, kb, bar.p, bar.time_varying, bar.moving)
         return K2, self._shape_virtual_control(vc, qd, qd_r, qdd_r)
 
     def _shape_virtual_control(self, vc: VirtualControl, qd: Tensor, qd_r: Tensor, qdd_r: Tensor) -> VirtualControl:

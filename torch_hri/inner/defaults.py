@@ -36,6 +36,14 @@ home pose q_h: the joint inertia m_i = M(q_h)_ii (armature included) and the tor
   ``sensing`` section the UR5e leaves the barrier within 0.5 s; at λ_1 = 400 it still does. The lag
   term matters for light joints: MuJoCo Menagerie's iiwa 14, with a 2 ms step and no armature
   (m_7 = 0.001 kg·m²), diverged within 1.3 s without it, and holds with it.)
+- ``ablf.continuous_bound`` (rad; only for an arm with continuous joints, hinges without a range):
+  the constant barrier bound ±k a continuous joint keeps around its reference, in place of the
+  eq. 39 bounds it has no limits for (:func:`derive_continuous_bound`): the median over the limited
+  arm joints of the distance from home to the nearer margined limit, min(k_a(q_h), k_b(q_h)), so the
+  continuous joint's envelope (and its ABLF gain k_i k_a k_b below) is as wide as its neighbours',
+  capped at π (an error beyond π is closer the other way round); √(λ_1 / k_z1) = 2 rad when no
+  joint is limited (the bound at which the k_z1-capped ABLF gain k_z1 k² reaches λ_1). In the
+  k_i rule below k_a = k_b = that bound on a continuous joint.
 - ``ablf.k_a``, ``ablf.k_b`` (only used with ``bounds: constant``): +∞, i.e. the distance from the
   reference to the margined joint limits along the task; the default ``bounds: joint_limits``
   (eq. 39) derives the bounds from the joint limits directly.
@@ -59,7 +67,8 @@ import dataclasses
 
 import torch
 
-__all__ = ["GainRules", "DerivedGains", "derive_gains", "adaptation_gain_scale", "scaled_gamma", "M_REF"]
+__all__ = ["GainRules", "DerivedGains", "derive_gains", "derive_continuous_bound", "adaptation_gain_scale",
+           "scaled_gamma", "M_REF"]
 
 #: kg·m², the joint inertia at and above which the network adapts with the configured gain
 M_REF = 0.1
@@ -99,10 +108,27 @@ class DerivedGains:
                 for k in ("K", "D", "K_I", "K2", "k", "k_i", "inertia", "torque_limit")}
 
 
-def derive_gains(robot, dt: float, bound_margin: float = 0.05, rules: GainRules | None = None) -> DerivedGains:
+def derive_continuous_bound(robot, bound_margin: float = 0.05, rules: GainRules | None = None) -> float:
+    """The default ``ablf.continuous_bound`` [rad] of the module docstring for ``robot``: the median over
+    its limited joints of min(q_h − (q_min + m), (q_max − m) − q_h), at most π (floored at 1e-3);
+    √(λ_1 / k_z1) when no joint is limited."""
+    r = rules or GainRules()
+    q = robot.q_home.to(torch.float64)
+    lo = robot.q_min.to(torch.float64) + bound_margin
+    hi = robot.q_max.to(torch.float64) - bound_margin
+    limited = torch.isfinite(lo) & torch.isfinite(hi)
+    if not bool(limited.any()):
+        return float((r.lambda_1 / r.k_z1) ** 0.5)
+    dist = torch.minimum(q - lo, hi - q)[limited]
+    return float(dist.median().clamp(1e-3, torch.pi))
+
+
+def derive_gains(robot, dt: float, bound_margin: float = 0.05, rules: GainRules | None = None,
+                 continuous_bound: float | None = None) -> DerivedGains:
     """The per-joint defaults of the module docstring for ``robot`` (a ``DynamicModel`` with
     ``q_home``, ``q_min``, ``q_max`` and ``torque_limit``) at the control period ``dt`` [s], with the
-    barrier kept ``bound_margin`` rad inside the joint limits."""
+    barrier kept ``bound_margin`` rad inside the joint limits; ``continuous_bound`` [rad]: k_a = k_b on
+    the joints without limits (±inf, continuous joints; None: :func:`derive_continuous_bound`)."""
     r = rules or GainRules()
     if not dt > 0:
         raise ValueError(f"dt: must be > 0, got {dt}")
@@ -116,8 +142,15 @@ def derive_gains(robot, dt: float, bound_margin: float = 0.05, rules: GainRules 
     lag = 2.5 * dt + 1.0 / (2.0 * torch.pi * r.filter_hz)
     K2 = torch.minimum(r.c2 * tau, m / (4.0 * lag))
     k = torch.full_like(m, r.k_z1)
-    ka = (q - (robot.q_min.to(torch.float64) + bound_margin)).clamp_min(1e-3)
-    kb = ((robot.q_max.to(torch.float64) - bound_margin) - q).clamp_min(1e-3)
+    lo = robot.q_min.to(torch.float64) + bound_margin
+    hi = robot.q_max.to(torch.float64) - bound_margin
+    ka = (q - lo).clamp_min(1e-3)
+    kb = (hi - q).clamp_min(1e-3)
+    free = ~(torch.isfinite(lo) & torch.isfinite(hi))  # continuous joints: the constant bound, not +inf
+    if bool(free.any()):
+        cb = derive_continuous_bound(robot, bound_margin, r) if continuous_bound is None else float(continuous_bound)
+        ka = torch.where(free, torch.full_like(ka, cb), ka)
+        kb = torch.where(free, torch.full_like(kb, cb), kb)
     lam = torch.minimum(torch.full_like(m, r.lambda_1), (r.phase / lag) ** 2 * m / K2)
     k_i = torch.clamp(lam / (ka * kb), max=r.k_z1)
     return DerivedGains(K=K, D=D, K_I=r.kappa_i * K, K2=K2, k=k, k_i=k_i, inertia=m, torque_limit=tau)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+from typing import Sequence
 
 import mujoco
 import numpy as np
@@ -64,7 +65,8 @@ class PerturbationConfig:
 
 @dataclasses.dataclass
 class Perturbation:
-    """What was drawn for one robot: per-body mass scale (nbody,), per-joint extra damping and friction (7,)."""
+    """What was drawn for one robot: per-body mass scale (nbody,), per-joint extra damping and friction (n,)
+    (the perturbed dofs, an arm's joints)."""
 
     mass_scale: np.ndarray
     extra_damping: np.ndarray
@@ -72,23 +74,27 @@ class Perturbation:
 
 
 def perturb_model(
-    model: mujoco.MjModel, cfg: PerturbationConfig, rng: np.random.Generator
+    model: mujoco.MjModel, cfg: PerturbationConfig, rng: np.random.Generator, dofs: Sequence[int] | None = None
 ) -> tuple[mujoco.MjModel, Perturbation]:
-    """Return a perturbed copy of ``model`` (the input is left untouched) and what was drawn."""
+    """Return a perturbed copy of ``model`` (the input is left untouched) and what was drawn.
+
+    ``dofs``: the dofs that get extra damping and friction (an arm's joints, not its held gripper's,
+    whose hold the file defines); None: every dof. ``extra_damping``/``frictionloss`` are in that order."""
     cfg.validate()
     m = copy.deepcopy(model)
+    dofs = list(range(m.nv)) if dofs is None else [int(i) for i in dofs]
     scale = np.ones(m.nbody)
-    damp = np.zeros(m.nv)
-    fric = np.zeros(m.nv)
+    damp = np.zeros(len(dofs))
+    fric = np.zeros(len(dofs))
     if cfg.enabled:
         moving = np.array([b for b in range(1, m.nbody) if _has_joint_above(m, b)])
         scale[moving] = rng.uniform(*cfg.mass_scale, size=len(moving))
-        damp = rng.uniform(*cfg.extra_damping, size=m.nv)
-        fric = rng.uniform(*cfg.frictionloss, size=m.nv)
+        damp = rng.uniform(*cfg.extra_damping, size=len(dofs))
+        fric = rng.uniform(*cfg.frictionloss, size=len(dofs))
         m.body_mass[:] = m.body_mass * scale
         m.body_inertia[:] = m.body_inertia * scale[:, None]
-        m.dof_damping[:] = m.dof_damping + damp
-        m.dof_frictionloss[:] = m.dof_frictionloss + fric
+        m.dof_damping[dofs] = m.dof_damping[dofs] + damp
+        m.dof_frictionloss[dofs] = m.dof_frictionloss[dofs] + fric
         # derived constants (subtree masses, constraint inverse weights) follow the new inertials
         mujoco.mj_setConst(m, mujoco.MjData(m))
     return m, Perturbation(mass_scale=scale, extra_damping=damp, frictionloss=fric)

@@ -18,6 +18,12 @@ everything else the controllers, tasks and plant use from :class:`~torch_hri.rob
   (exact: they move rigidly together), MuJoCo's ``armature`` on the diagonal of M. Joint damping is
   not part of the rigid-body terms (MuJoCo's ``qfrc_bias`` excludes it too) and is exposed as
   :attr:`SerialArm.damping`.
+- Held parts (a gripper: the joints off the chain world -> TCP, :mod:`torch_hri.robots.arm_spec`)
+  are frozen at their home ``qpos`` and merged into the link they hang on, so M(q), G(q) are those
+  of the arm joints with the held joints at home: MuJoCo's ``mj_fullM`` / ``qfrc_bias`` restricted
+  to the arm dofs at that ``qpos`` (what a held, motionless gripper loads the arm with).
+- Mesh files: :func:`compile_mjcf_file` drops the geoms of missing *visual* meshes with a warning
+  (``no_meshes=True``: every mesh geom), and refuses a missing mesh that gives a body its inertia.
 
 :class:`~torch_hri.robots.Panda` stays the fast specialised implementation (closed-form FK) of the
 same protocols; for ``assets/panda.xml`` the two agree to round-off.
@@ -28,6 +34,7 @@ Shapes: ``q, qd, qdd: (..., n)``; any leading batch shape, float32 or float64, C
 from __future__ import annotations
 
 import copy
+import warnings
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -42,7 +49,7 @@ from .arm_spec import ArmSpec, arm_spec
 from .ik import IKResult, dls_ik
 from .urdf import _describe, chain_like, serial_chain_from_mujoco
 
-__all__ = ["SerialArm", "load_arm_model"]
+__all__ = ["SerialArm", "load_arm_model", "compile_mjcf_file"]
 
 
 def _read_text(path: Path) -> str:
@@ -84,24 +91,113 @@ def _urdf_for_mujoco(text: str, source: str) -> tuple[str, dict[str, float], dic
     return ET.tostring(root, encoding="unicode"), effort, velocity
 
 
-def load_arm_model(path: str | Path) -> tuple[mujoco.MjModel, str, dict[str, float], dict[str, float]]:
+def _first_line(e: Exception) -> str:
+    msg = str(e).strip().splitlines()
+    return msg[0] if msg else type(e).__name__
+
+
+def _mesh_file(p: Path, spec: "mujoco.MjSpec", file: str) -> Path:
+    """Where MuJoCo looks for a mesh ``file``: absolute as it is, else under the model file's folder
+    joined with the compiler's ``meshdir`` (``strippath`` keeps only the file name)."""
+    f = Path(file)
+    if spec.strippath:
+        f = Path(f.name)
+    if f.is_absolute():
+        return f
+    return p.parent / (spec.meshdir or "") / f
+
+
+def _carries_inertia(spec: "mujoco.MjSpec", geom) -> bool:
+    """Whether a geom gives its body inertia (the rule for dropping a geom whose mesh is missing).
+
+    No, for a *visual* geom: on the world body, or ``contype = conaffinity = 0``, or ``group >= 2``
+    (MuJoCo Menagerie's visual class), or on a body with an explicit ``<inertial>`` (unless the
+    compiler's ``inertiafromgeom="true"`` overrides it). MuJoCo itself would still count the mass of a
+    non-colliding geom with a nonzero density; Menagerie's visual geoms carry none (their bodies
+    have an ``<inertial>`` or the visual class sets no density), which is the case this rule is for."""
+    body = geom.parent
+    if body is None or body.name == "world" or body is spec.worldbody:
+        return False
+    from_geom = int(spec.compiler.inertiafromgeom) == int(mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_TRUE)
+    if getattr(body, "explicitinertial", False) and not from_geom:
+        return False
+    if geom.contype == 0 and geom.conaffinity == 0:
+        return False
+    return geom.group < 2
+
+
+def compile_mjcf_file(path: str | Path, *, no_meshes: bool = False, warn: bool = True) -> mujoco.MjModel:
+    """Compile an MJCF file from its path (includes and meshes next to it resolve), handling missing meshes.
+
+    When every mesh file is there (and ``no_meshes`` is false) this is ``MjModel.from_xml_path``. A
+    missing mesh whose geoms carry no inertia (:func:`_carries_inertia`: visual geoms) is dropped with
+    its geoms (``mujoco.MjSpec``), with one ``warnings.warn`` line naming the files; ``no_meshes=True``
+    drops every mesh and mesh geom deliberately (no warning; a body whose inertia came only from its
+    meshes then fails to compile, one line). ``warn=False``: no warning (the caller compiled the same
+    file before and warned already, e.g. the plant of the controllers' model).
+
+    Raises:
+        ValueError: one line naming the file: a missing mesh that gives a body its inertia (naming the
+            mesh files, the geom and its body), or what MuJoCo cannot compile.
+    """
+    p = Path(path)
+    try:
+        spec = mujoco.MjSpec.from_file(str(p))
+    except ValueError as e:
+        raise ValueError(f"{p}: MuJoCo cannot compile the model: {_first_line(e)}") from None
+    missing = {mesh.name: mesh.file for mesh in spec.meshes
+               if mesh.file and not _mesh_file(p, spec, mesh.file).is_file()}
+    if not missing and not no_meshes:
+        try:
+            return mujoco.MjModel.from_xml_path(str(p))
+        except ValueError as e:
+            raise ValueError(f"{p}: MuJoCo cannot compile the model: {_first_line(e)}") from None
+    mesh_type = int(mujoco.mjtGeom.mjGEOM_MESH)
+    drop_meshes = list(spec.meshes) if no_meshes else [mesh for mesh in spec.meshes if mesh.name in missing]
+    names = {mesh.name for mesh in drop_meshes}
+    geoms = [g for g in spec.geoms if int(g.type) == mesh_type and (no_meshes or g.meshname in names)]
+    if not no_meshes:
+        heavy = [g for g in geoms if _carries_inertia(spec, g)]
+        if heavy:
+            g = heavy[0]
+            files = sorted({missing[h.meshname] for h in heavy})
+            raise ValueError(f"{p}: mesh file(s) {', '.join(files)} not found, and geom '{g.name or g.meshname}' "
+                             f"of body '{g.parent.name}' that uses one gives its body inertia (it collides, group < 2, "
+                             f"and the body has no <inertial>); add the files, or give the body an <inertial>")
+        if warn:
+            files = ", ".join(sorted(missing.values()))
+            warnings.warn(f"{p}: mesh file(s) {files} not found; dropped the {len(geoms)} visual geom(s) that use "
+                          f"them (they carry no inertia)", stacklevel=1)
+    for g in geoms:
+        spec.delete(g)
+    for mesh in drop_meshes:
+        spec.delete(mesh)
+    try:
+        return spec.compile()
+    except ValueError as e:
+        what = "without its meshes" if no_meshes else "without its missing meshes"
+        raise ValueError(f"{p}: MuJoCo cannot compile the model {what}: {_first_line(e)}") from None
+
+
+def load_arm_model(path: str | Path, *,
+                   no_meshes: bool = False) -> tuple[mujoco.MjModel, str, dict[str, float], dict[str, float]]:
     """Compile an arm file: ``(model, kind, urdf_effort, urdf_velocity)``; ``kind`` is "mjcf" or "urdf".
 
-    MJCF is compiled from its path (so meshes and includes next to it resolve); URDF from its text
-    with geometry removed. Raises one-line FileNotFoundError / ValueError naming the file.
+    MJCF is compiled from its path by :func:`compile_mjcf_file` (so meshes and includes next to it
+    resolve; missing visual meshes are dropped with a warning, ``no_meshes``: every mesh); URDF from
+    its text with geometry removed. Raises one-line FileNotFoundError / ValueError naming the file.
     """
     p = Path(path)
     text = _read_text(p)
     head = text.lstrip()[:2000]
     is_urdf = p.suffix.lower() == ".urdf" or ("<robot" in head and "<mujoco" not in head)
+    if not is_urdf:
+        return compile_mjcf_file(p, no_meshes=no_meshes), "mjcf", {}, {}
     try:
-        if is_urdf:
-            urdf, effort, velocity = _urdf_for_mujoco(text, str(p))
-            return mujoco.MjModel.from_xml_string(urdf), "urdf", effort, velocity
-        return mujoco.MjModel.from_xml_path(str(p)), "mjcf", {}, {}
+        urdf, effort, velocity = _urdf_for_mujoco(text, str(p))
+        return mujoco.MjModel.from_xml_string(urdf), "urdf", effort, velocity
     except ValueError as e:
-        msg = str(e).strip().splitlines()
-        raise ValueError(f"{p}: MuJoCo cannot compile the model: {msg[0] if msg else e}") from None
+        raise ValueError(f"{p}: MuJoCo cannot compile the model: {_first_line(e)}") from None
 
 
 class SerialArm:
@@ -117,20 +213,22 @@ class SerialArm:
     """
 
     def __init__(self, model: mujoco.MjModel, spec: ArmSpec, *, force_dim: int = 3, xml: str | None = None,
-                 path: str | None = None) -> None:
+                 path: str | None = None, no_meshes: bool = False) -> None:
         if force_dim not in (3, 6):
             raise ValueError(f"force_dim: expected 3 or 6, got {force_dim}")
         self.model = copy.deepcopy(model)
         self.spec = spec
         self.xml = xml
         self.path = path
+        self.no_meshes = no_meshes  # the file was compiled without its meshes (the plant compiles it the same way)
         self.n_dof = spec.n_dof
         self.force_dim = force_dim
         self.site = spec.tcp
         self.joint_names = list(spec.joint_names)
         m = self.model
         self.chain = serial_chain_from_mujoco(m, spec.tcp)
-        links, _, end_link = _describe(m, spec.tcp)
+        # held parts (a gripper) frozen at home ride on the link they hang on
+        links, _, end_link = _describe(m, spec.tcp, spec.qpos_home if spec.held_joints else None)
         moving = [lk for lk in links if lk.joint_type != "fixed"]
         if [lk.joint for lk in moving] != self.joint_names:
             raise ValueError(f"{spec.source}: the chain's joints {[lk.joint for lk in moving]} are not the "
@@ -158,9 +256,10 @@ class SerialArm:
         self._com = np.stack([x[1] for x in merged])
         self._inertia = np.stack([x[2] for x in merged])
         self._axis = np.stack([np.asarray(lk.axis, dtype=np.float64) for lk in moving])
-        self._armature = np.array(m.dof_armature, dtype=np.float64)
+        dofs = list(spec.dof_adr) if spec.dof_adr else list(range(self.n_dof))
+        self._armature = np.array(m.dof_armature, dtype=np.float64)[dofs]
         self._gravity = np.array(m.opt.gravity, dtype=np.float64)
-        self.damping = torch.tensor(np.array(m.dof_damping, dtype=np.float64))
+        self.damping = torch.tensor(np.array(m.dof_damping, dtype=np.float64)[dofs])
         self.q_min = torch.tensor(spec.q_min)
         self.q_max = torch.tensor(spec.q_max)
         self.q_home = torch.tensor(spec.q_home)
@@ -171,21 +270,20 @@ class SerialArm:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def from_file(cls, path: str | Path, *, tcp: str | None = None, force_dim: int = 3) -> "SerialArm":
+    def from_file(cls, path: str | Path, *, tcp: str | None = None, force_dim: int = 3,
+                  no_meshes: bool = False) -> "SerialArm":
         """Any arm from its MJCF (``.xml``) or URDF (``.urdf``) file; see :mod:`torch_hri.robots.arm_spec`
-        for what the file must contain and the TCP / home / limit conventions."""
-        model, kind, effort, velocity = load_arm_model(path)
+        for what the file must contain and the TCP / home / limit conventions. ``no_meshes``: compile the
+        MJCF without its mesh geoms (:func:`compile_mjcf_file`)."""
+        model, kind, effort, velocity = load_arm_model(path, no_meshes=no_meshes)
         src = str(path)
         if kind == "urdf":
-            names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(model.njnt)]
-            missing = [n for n in names if n not in effort]
-            if missing:
-                raise ValueError(f"{src}: joint '{missing[0]}' has no <limit effort>; the torque limit is unknown")
-            vel = [velocity[n] for n in names] if all(n in velocity for n in names) else None
-            spec = arm_spec(model, src, tcp=tcp, torque_limit=[effort[n] for n in names], velocity_limit=vel)
+            # the efforts of the arm joints (the chain to the TCP); a gripper's joints need none
+            spec = arm_spec(model, src, tcp=tcp, torque_limit=effort,
+                            velocity_limit=velocity if velocity else None)
             return cls(model, spec, force_dim=force_dim, path=src)
         spec = arm_spec(model, src, tcp=tcp)
-        return cls(model, spec, force_dim=force_dim, xml=Path(path).read_text(), path=src)
+        return cls(model, spec, force_dim=force_dim, xml=Path(path).read_text(), path=src, no_meshes=no_meshes)
 
     @classmethod
     def from_model(cls, model: mujoco.MjModel, *, tcp: str | None = None, force_dim: int = 3,

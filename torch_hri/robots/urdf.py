@@ -25,7 +25,8 @@ is written relative to that shifted frame, and ``qpos0`` (MJCF ``ref``) is folde
 origin as R(a, −q0) (it commutes with R(a, q)), so the URDF joint variable *is* MuJoCo's ``qpos``.
 A body with several hinges gets one massless intermediate link per extra joint. Welded bodies (no
 joint) become ``fixed`` joints; welded bodies hanging off the chain are kept as fixed links (so
-the URDF carries their mass); branches that contain joints are left out.
+the URDF carries their mass); branches that contain joints are left out, or, given a ``frozen`` qpos
+(a gripper held at its home), kept as fixed links at their pose at that qpos.
 
 Supported joints: hinge (``revolute``, or ``continuous`` when MuJoCo leaves it unlimited). Free,
 ball and slide joints on the chain raise a one-line ``ValueError``.
@@ -201,9 +202,21 @@ def _resolve_tip(m: mujoco.MjModel, tip: str | None) -> tuple[int, int]:
     raise ValueError(f"tip '{tip}' is neither a site nor a body of the MuJoCo model")
 
 
-def _describe(m: mujoco.MjModel, tip: str | None) -> tuple[list[_Link], str, str]:
-    """The chain world -> tip as a list of links (parents first), the root link name and the end link name."""
+def _describe(m: mujoco.MjModel, tip: str | None, frozen: np.ndarray | None = None) -> tuple[list[_Link], str, str]:
+    """The chain world -> tip as a list of links (parents first), the root link name and the end link name.
+
+    ``frozen: (nq,)``: a full ``qpos`` at which the branches off the chain that carry joints (a gripper's
+    fingers) are frozen and kept as fixed links, each body at its pose in its parent at that ``qpos``
+    (so their mass rides on the chain link they hang on); None: such branches are left out."""
     tip_body, tip_site = _resolve_tip(m, tip)
+    rel = None
+    if frozen is not None:
+        d = mujoco.MjData(m)
+        d.qpos[:] = np.asarray(frozen, dtype=np.float64)
+        mujoco.mj_kinematics(m, d)
+        world = [_pose(d.xpos[b], np.asarray(d.xmat[b]).reshape(3, 3)) for b in range(m.nbody)]
+        # T_parent_body(frozen) = T_world_parent⁻¹ · T_world_body (depends only on the branch's own joints)
+        rel = {b: np.linalg.inv(world[int(m.body_parentid[b])]) @ world[b] for b in range(1, m.nbody)}
     path = []
     b = tip_body
     while b != 0:
@@ -236,13 +249,15 @@ def _describe(m: mujoco.MjModel, tip: str | None) -> tuple[list[_Link], str, str
     # per body already written: (its URDF link name, T_link_body = Tr(-p_last)), to hang children on
     written = {0: (root, np.eye(4))}
 
-    def add_body(b: int) -> None:
+    def add_body(b: int, freeze: bool = False) -> None:
         parent_link, T_pl_pb = written[int(m.body_parentid[b])]
         bname = _name(m, mujoco.mjtObj.mjOBJ_BODY, b, "body")
         # pose of b's (pre-joint) frame in the parent *link* frame
         T = T_pl_pb @ _pose(m.body_pos[b], _quat_mat(m.body_quat[b]))
         jadr, jnum = int(m.body_jntadr[b]), int(m.body_jntnum[b])
         prev, p_prev = parent_link, None
+        if freeze and jnum > 0:  # a held part: its joints frozen at `frozen`, the body welded at that pose
+            T, jnum = T_pl_pb @ rel[b], 0
         if jnum == 0:
             name = unique(bname, used_links)
             links.append(_Link(name, prev, unique(f"{name}_fixed", used_joints), "fixed", T,
@@ -270,8 +285,8 @@ def _describe(m: mujoco.MjModel, tip: str | None) -> tuple[list[_Link], str, str
 
     def add_welded_subtree(b: int) -> None:
         for c in range(b + 1, m.nbody):  # MuJoCo numbers bodies depth-first: children have larger ids
-            if int(m.body_parentid[c]) == b and c not in on_path and _subtree_welded(m, c):
-                add_body(c)
+            if int(m.body_parentid[c]) == b and c not in on_path and (rel is not None or _subtree_welded(m, c)):
+                add_body(c, freeze=rel is not None)
                 add_welded_subtree(c)
 
     for b in path:
@@ -307,7 +322,7 @@ def _model_name(m: mujoco.MjModel) -> str:
 
 # ----------------------------------------------------------------------------- public functions
 def urdf_from_mujoco(model: mujoco.MjModel, tip: str | None = None, *, velocity: float = 0.0,
-                     robot_name: str | None = None) -> str:
+                     robot_name: str | None = None, frozen: np.ndarray | None = None) -> str:
     """URDF text of the serial chain world -> ``tip`` of a compiled MuJoCo model.
 
     Args:
@@ -318,6 +333,9 @@ def urdf_from_mujoco(model: mujoco.MjModel, tip: str | None = None, *, velocity:
         velocity: the ``<limit velocity>`` written for every revolute joint (URDF requires one and
             MuJoCo has no joint velocity limit; 0 is the customary "unspecified").
         robot_name: ``<robot name>``; default the MuJoCo model name.
+        frozen: (nq,) a full ``qpos``: the branches off the chain that carry joints (a gripper's
+            fingers) are written as fixed links frozen at it (their mass rides on the chain); None:
+            they are left out (only welded side bodies are kept).
 
     Returns:
         URDF XML text. Links are named after MuJoCo bodies (the world body is the root link), joints
@@ -332,7 +350,7 @@ def urdf_from_mujoco(model: mujoco.MjModel, tip: str | None = None, *, velocity:
     Raises:
         ValueError: ``tip`` not found, or a free/ball/slide joint on the chain (one line, naming it).
     """
-    links, _, _ = _describe(model, tip)
+    links, _, _ = _describe(model, tip, frozen)
     robot = ET.Element("robot", name=robot_name or _model_name(model))
     note = (f" written by torch_hri.robots.urdf.urdf_from_mujoco from the compiled MuJoCo model "
             f"(mujoco {mujoco.__version__}); tip: {tip!r} ")

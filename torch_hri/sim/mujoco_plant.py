@@ -1,11 +1,19 @@
 """``MujocoPlant``: B simulated arms (one MjModel + MjData each), stepped with torques and TCP wrenches.
 
-Any arm file :func:`~torch_hri.robots.arm_spec.arm_spec` accepts (n hinge joints, an actuator per
-joint, joint ranges; default ``assets/panda.xml``). Each actuator is turned into a plain torque motor
-on the plant's copy of the model (gain 1, no bias, no activation dynamics, control range = the
-joint's torque limit), so a file written for position servos (MuJoCo Menagerie's) is driven by
-torque like the Panda's; body gravity compensation (``gravcomp``) is switched off, because the
-controllers compensate gravity themselves.
+Any arm file :func:`~torch_hri.robots.arm_spec.arm_spec` accepts (n hinge arm joints on the chain
+world -> TCP, an actuator per arm joint; default ``assets/panda.xml``). Each arm actuator is turned
+into a plain torque motor on the plant's copy of the model (gain 1, no bias, no activation dynamics,
+control range = the joint's torque limit), so a file written for position servos (MuJoCo
+Menagerie's) is driven by torque like the Panda; body gravity compensation (``gravcomp``) is switched
+off, because the controllers compensate gravity themselves.
+
+Held joints (a gripper's, every joint off the chain) stay in the model as the file has them and are
+held at home: their actuators keep the file's definition with the control fixed at the spec's
+``held_ctrl`` (a position servo's home set point), equality constraints act as written, and a held
+joint with neither (``held_modes`` "locked") is welded: its range becomes [home, home] with
+``solref = (2·timestep, 1)``, the stiffest time constant MuJoCo's solver keeps stable, so the joint-limit
+constraint holds it on both sides (a finger of 0.1 kg sags ~2e-5 m under gravity). ``q, qd, tau`` are
+the arm joints' (``(B, n)``), read from and written to their ``qpos``/``qvel``/actuator entries.
 
 - Torques ``tau: (B, n)`` in joint order are saturated at the joint torque limits (Panda: 87/12 N·m)
   *here*, so every controller sees the same limits and the saturation is reported (``PlantState.saturated``).
@@ -81,6 +89,9 @@ class MujocoPlant:
             :class:`~torch_hri.robots.SerialArm`), used for the wrench lever arm (share the
             controller's instance so one FK per step serves both). Default: a :class:`Panda` for
             a Panda-like 7-joint file, else a :class:`~torch_hri.robots.SerialArm`.
+        no_meshes: compile ``path`` without its mesh geoms
+            (:func:`~torch_hri.robots.serial_arm.compile_mjcf_file`; a missing visual mesh is dropped
+            with a warning either way).
 
     Closing: :meth:`close` (or leaving a ``with`` block) frees the plant's thread pool and ends its
     life; afterwards :meth:`step`, :meth:`reset`, :meth:`state`, :meth:`subset`,
@@ -104,6 +115,7 @@ class MujocoPlant:
         max_qvel: float = 50.0,
         site: str | None = None,
         kinematics=None,
+        no_meshes: bool = False,
     ) -> None:
         if not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size: expected a positive integer, got {batch_size!r}")
@@ -116,9 +128,14 @@ class MujocoPlant:
         self.xml = xml if xml is not None else load_mjcf_text(path)
         self.path = None if path is None else str(path)
         self._source = source
+        self.no_meshes = bool(no_meshes)
         if path is not None:
+            from ..robots.serial_arm import compile_mjcf_file
+
             try:
-                base = mujoco.MjModel.from_xml_path(str(path))
+                # the controllers' model of this file compiled it (and warned of missing meshes) already
+                seen = kinematics is not None and getattr(kinematics, "path", None) == str(path)
+                base = compile_mjcf_file(path, no_meshes=no_meshes, warn=not seen)
             except ValueError as e:
                 raise ValueError(f"invalid MJCF model ({source}): {str(e).strip().splitlines()[0]}") from None
         else:
@@ -147,7 +164,7 @@ class MujocoPlant:
                 self.models.append(base)
                 self.perturbations.append(Perturbation(np.ones(base.nbody), np.zeros(n), np.zeros(n)))
             else:
-                m, p = perturb_model(base, perturbation, rng)
+                m, p = perturb_model(base, perturbation, rng, dofs=self.spec.dof_adr)
                 self.models.append(m)
                 self.perturbations.append(p)
         self.datas = [mujoco.MjData(m) for m in self.models]
@@ -160,6 +177,12 @@ class MujocoPlant:
 
             self._rollout = rollout.Rollout(nthread=self.n_threads)
             self._thread_datas = [mujoco.MjData(base) for _ in range(self.n_threads)]
+        # the arm joints' entries of the state vector [t, qpos (nq), qvel (nv), act (na)]
+        self._qcols = 1 + np.array(self.spec.qpos_adr, dtype=np.int64)
+        self._vcols = 1 + base.nq + np.array(self.spec.dof_adr, dtype=np.int64)
+        self._vall = slice(1 + base.nq, 1 + base.nq + base.nv)
+        self._dof_pos = np.full(base.nv, -1, dtype=np.int64)  # arm dof -> its column in q, -1 for held dofs
+        self._dof_pos[list(self.spec.dof_adr)] = np.arange(n)
         self._nstate = mujoco.mj_stateSize(base, _STATE_SPEC)
         self._nctrl = mujoco.mj_stateSize(base, _CTRL_SPEC)
         self._state = np.zeros((batch_size, self._nstate))
@@ -171,19 +194,20 @@ class MujocoPlant:
         # TCP minus the wrench body's COM is constant in the TCP frame (both are rigid with that body):
         # measured once at home, from the kinematics' own TCP and MuJoCo's COM
         d0 = mujoco.MjData(base)
-        d0.qpos[:] = self.kin.q_home.numpy()
+        d0.qpos[:] = self.spec.full_qpos(self.kin.q_home.numpy())
         mujoco.mj_kinematics(base, d0)
         p_tcp, R_tcp = self.kin.fk(self.kin.q_home.to(torch.float64))
         self._lever_tcp = torch.tensor(R_tcp.numpy().T @ (p_tcp.numpy() - np.array(d0.xipos[self._wrench_body])))
-        # actuator a drives joint _act_joint[a]; ctrl is in actuator order, tau in joint order
-        self._act_joint = np.zeros(base.nu, dtype=np.int64)
-        for j, a in enumerate(self.spec.actuator_ids):
-            self._act_joint[a] = j
+        # ctrl is in actuator order: arm joint j's torque goes to actuator _arm_act[j]; the held actuators
+        # keep their home controls (constant, written once per step with the torques)
+        self._arm_act = np.array(self.spec.actuator_ids, dtype=np.int64)
+        self._ctrl_home = np.nan_to_num(np.array(self.spec.held_ctrl, dtype=np.float64), nan=0.0)
         self._lim_np = np.array(self.spec.torque_limit, dtype=np.float64)
         self.torque_limit = torch.tensor(self._lim_np, dtype=dtype, device=self.device)
         self.velocity_limit = torch.tensor(self.spec.velocity_limit, dtype=dtype, device=self.device)
-        self.q_min = torch.tensor(np.array(base.jnt_range[:, 0]), dtype=dtype, device=self.device)
-        self.q_max = torch.tensor(np.array(base.jnt_range[:, 1]), dtype=dtype, device=self.device)
+        # ±inf on continuous joints: limit checks count limited joints only
+        self.q_min = torch.tensor(np.array(self.spec.q_min), dtype=dtype, device=self.device)
+        self.q_max = torch.tensor(np.array(self.spec.q_max), dtype=dtype, device=self.device)
         self._last_tau = torch.zeros(batch_size, n, dtype=dtype, device=self.device)
         self._last_sat = torch.zeros(batch_size, n, dtype=torch.bool, device=self.device)
         self._q_t = None
@@ -199,7 +223,7 @@ class MujocoPlant:
         idx = [int(i) for i in indices]
         if not idx or any(i < 0 or i >= self.batch_size for i in idx):
             raise ValueError(f"indices: expected robots in [0, {self.batch_size}), got {idx}")
-        src = dict(path=self.path) if self.path is not None else dict(xml=self.xml)
+        src = dict(path=self.path, no_meshes=self.no_meshes) if self.path is not None else dict(xml=self.xml)
         sub = MujocoPlant(len(idx), **src, n_threads=self.n_threads, parallel_threshold=len(idx) + 1,
                           dtype=self.dtype, device=self.device, max_qvel=self.max_qvel, site=self.kin.site,
                           kinematics=self.kin)
@@ -230,8 +254,7 @@ class MujocoPlant:
     def qd(self) -> torch.Tensor:
         """(B, n) joint velocities."""
         self._check_open("qd")
-        n = self.n_dof
-        return torch.as_tensor(self._state[:, 1 + n: 1 + 2 * n].copy(), dtype=self.dtype, device=self.device)
+        return torch.as_tensor(self._state[:, self._vcols], dtype=self.dtype, device=self.device)
 
     def state(self) -> PlantState:
         """The current :class:`PlantState`: t [s], q, qd: (B, n), and the torque applied / saturation flags
@@ -257,13 +280,17 @@ class MujocoPlant:
             # each robot's data still holds the constraint solve of its last step: the dofs' friction-loss rows
             # (joint-limit and contact rows are not losses of the drive)
             for b, d in enumerate(self.datas):
-                rows = np.nonzero((d.efc_type[:d.nefc] == _FRICTION_DOF) & (d.efc_id[:d.nefc] < n))[0]
-                np.add.at(out[b], d.efc_id[rows], d.efc_force[rows])
-            out -= np.stack([p.extra_damping for p in self.perturbations]) * self._state[:, 1 + n: 1 + 2 * n]
+                ids = d.efc_id[:d.nefc]
+                arm = self._dof_pos[np.clip(ids, 0, None)] >= 0  # the arm dofs' rows (not a held finger's)
+                rows = np.nonzero((d.efc_type[:d.nefc] == _FRICTION_DOF) & arm)[0]
+                np.add.at(out[b], self._dof_pos[ids[rows]], d.efc_force[rows])
+            out -= np.stack([p.extra_damping for p in self.perturbations]) * self._state[:, self._vcols]
         return torch.as_tensor(out, dtype=self.dtype, device=self.device)
 
     def reset(self, q0: torch.Tensor | None = None, qd0: torch.Tensor | None = None) -> PlantState:
-        """Reset all robots to ``q0, qd0: (B, n) or (n,)`` (default: the ``home`` keyframe, at rest), t = 0."""
+        """Reset all robots to ``q0, qd0: (B, n) or (n,)`` (default: the ``home`` keyframe, at rest), t = 0.
+
+        The held joints start at home, at rest, with the held actuators' activations at ``spec.held_act``."""
         self._check_open("reset")
         B, n = self.batch_size, self.n_dof
         q = self._to_batch("q0", q0, self.kin.q_home.numpy())
@@ -276,8 +303,12 @@ class MujocoPlant:
         for b in range(B):
             d = self.datas[b]
             mujoco.mj_resetData(self.models[b], d)
-            d.qpos[:] = q[b]
-            d.qvel[:] = qd[b]
+            d.qpos[:] = self.spec.full_qpos(q[b])
+            d.qvel[:] = 0.0
+            d.qvel[list(self.spec.dof_adr)] = qd[b]
+            if d.act.size:
+                d.act[:] = self.spec.held_act
+            d.ctrl[:] = self._ctrl_home
             mujoco.mj_forward(self.models[b], d)
             mujoco.mj_getState(self.models[b], d, self._state[b], _STATE_SPEC)
         self._last_tau = torch.zeros(B, n, dtype=self.dtype, device=self.device)
@@ -344,7 +375,8 @@ class MujocoPlant:
         extra = self._body_wrench_np(body_wrench)
         sat = np.abs(tau_np) > self._lim_np
         tau_c = np.clip(tau_np, -self._lim_np, self._lim_np)
-        self._ctrl[:, 0, : self.nominal_model.nu] = tau_c[:, self._act_joint]
+        self._ctrl[:, 0, : self.nominal_model.nu] = self._ctrl_home
+        self._ctrl[:, 0, self._arm_act] = tau_c
         xs = slice(self._xfrc_off, self._xfrc_off + 6)
         if w_np is None:
             self._ctrl[:, 0, xs] = 0.0
@@ -398,7 +430,7 @@ class MujocoPlant:
     def _q_cpu(self) -> torch.Tensor:
         """(B, n) float64 CPU joint positions of the current state, one tensor object per state."""
         if self._q_t is None or self._q_t._version != self._q_v:  # rebuilt if a caller edited it in place
-            self._q_t = torch.from_numpy(self._state[:, 1: 1 + self.n_dof].copy())
+            self._q_t = torch.from_numpy(self._state[:, self._qcols])
             self._q_v = self._q_t._version
         return self._q_t
 
@@ -430,8 +462,7 @@ class MujocoPlant:
 
     def _check(self, new: np.ndarray) -> None:
         finite = np.isfinite(new).all(-1)
-        n = self.n_dof
-        fast = np.abs(new[:, 1 + n: 1 + 2 * n]).max(-1) > self.max_qvel
+        fast = np.abs(new[:, self._vall]).max(-1) > self.max_qvel  # a held joint blowing up is divergence too
         jumped = np.abs(new[:, 0] - (self._state[:, 0] + self.dt)) > 1e-9
         bad = np.nonzero(~finite | fast | jumped)[0]
         if len(bad) or self._warned:
@@ -469,9 +500,19 @@ class MujocoPlant:
 
 
 def _torque_driven(model: mujoco.MjModel, spec) -> mujoco.MjModel:
-    """A copy of ``model`` whose actuators are plain torque motors at the joints' torque limits, without
-    body gravity compensation (the controllers compensate gravity themselves)."""
+    """A copy of ``model`` whose arm actuators are plain torque motors at the joints' torque limits (the
+    file's position/velocity servos, ``spec.replaced_servos``, included), whose ``"locked"`` held joints
+    are welded at home (range [home, home], ``solref = (2·timestep, 1)``; the joint-limit constraint
+    then holds them from both sides), without body gravity compensation (the controllers compensate
+    gravity themselves). The held actuators and the equality constraints stay as the file has them."""
     m = copy.deepcopy(model)
+    for j, mode in zip(spec.held_joint_ids, spec.held_modes):
+        if mode == "locked":
+            h = float(spec.qpos_home[int(m.jnt_qposadr[j])])
+            m.jnt_limited[j] = 1
+            m.jnt_range[j] = (h, h)
+            m.jnt_margin[j] = 0.0
+            m.jnt_solref[j] = (2.0 * m.opt.timestep, 1.0)
     for j, a in enumerate(spec.actuator_ids):
         m.actuator_dyntype[a] = int(mujoco.mjtDyn.mjDYN_NONE)
         m.actuator_gaintype[a] = int(mujoco.mjtGain.mjGAIN_FIXED)
@@ -493,7 +534,7 @@ def _default_kinematics(xml: str, model: mujoco.MjModel, spec):
     """The fast :class:`Panda` for a Panda-like file (7 hinges about local z at the body origins, no
     ``ref`` offsets, the same home and torque limits as the file's spec), else a
     :class:`~torch_hri.robots.SerialArm` of the same model."""
-    if spec.n_dof == 7 and not np.any(np.asarray(model.qpos0)):
+    if spec.n_dof == 7 and model.nq == 7 and not np.any(np.asarray(model.qpos0)):
         try:
             p = Panda(xml, site=spec.tcp, build_chain=False)
         except ValueError:
