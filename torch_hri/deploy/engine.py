@@ -12,12 +12,12 @@ exported controller share one implementation. Per inner step k, in the order of
 
     estimate's sensors:  τ_J,m ← sense(τ_{k−1} + losses_{k−1})        (the previous step's link-side torque)
     world:               x, ẋ = FK(q_k), J(q_k) q̇_k − home;  ẍ = (ẋ − ẋ_{k−1}) / dt
-                         F_true, F_meas = environment + human at (x, ẋ, ẍ, s_k) + σ n_k   (ScenarioModule.forces_at)
+                         F_true, F_meas = environment + h · human at (x, ẋ, ẍ, s_k) (+ σ n_k)   (ScenarioModule.forces_at)
     controller:          sensor, estimate, outer loop (u_k = law + e_k at an outer sample), eq. 5, IK,
                          ABLF + RBF, saturation, command path, adaptation     (DeployedDoubleLoop.loop_step)
 
 The plant step stays outside (MuJoCo). Shapes: q, q̇ (1, 7); s (1, 3, 2); e, n (1, 3); τ, losses (1, 7); k ()
-int64. At k = 0 the torque input is ignored (the estimate has no previous sample: its observer output is 0).
+int64; human (). At k = 0 the torque input is ignored (the estimate has no previous sample: its observer output is 0).
 """
 
 from __future__ import annotations
@@ -47,7 +47,8 @@ class DemoStepModule(nn.Module):
         cfg: the demo config (environment, human, outer exosystem keys).
         human_noise_std: σ of the wrist sensor's force noise [N] (the demo's: 0 with the joint-torque estimate).
 
-    ``forward(q, qd, k, s, explore, noise, tau_prev, losses_prev)`` returns the tuple of :data:`STEP_OUTPUTS`:
+    ``forward(q, qd, k, s, explore, noise, tau_prev, losses_prev, human)`` (human (): the factor on the human's
+    force, 1 a person holds the TCP, 0 nobody) returns the tuple of :data:`STEP_OUTPUTS`:
     F_true, x, ẋ (1, 3) of the world, then what :meth:`DeployedDoubleLoop.loop_step` returns.
     """
 
@@ -76,18 +77,18 @@ class DemoStepModule(nn.Module):
         policy.L_y.copy_(L[..., m:].to(policy.L_y.dtype))
 
     def forward(self, q: Tensor, qd: Tensor, k: Tensor, s: Tensor, explore: Tensor, noise: Tensor,
-                tau_prev: Tensor, losses_prev: Tensor) -> Tuple[Tensor, ...]:
+                tau_prev: Tensor, losses_prev: Tensor, human: Tensor) -> Tuple[Tensor, ...]:
         """One step (class docstring); every rebound state tensor is written back in place (a compiled graph
         keeps in-place buffer updates), and the outputs are copies."""
         commit = self.loop._commit
         snap = commit.snapshot()
         with self.panda.shared_frames():
-            out = tuple(v.clone() for v in self._step(q, qd, k, s, explore, noise, tau_prev, losses_prev))
+            out = tuple(v.clone() for v in self._step(q, qd, k, s, explore, noise, tau_prev, losses_prev, human))
         commit.commit(snap)
         return out
 
     def _step(self, q: Tensor, qd: Tensor, k: Tensor, s: Tensor, explore: Tensor, noise: Tensor, tau_prev: Tensor,
-              losses_prev: Tensor) -> Tuple[Tensor, ...]:
+              losses_prev: Tensor, human: Tensor) -> Tuple[Tensor, ...]:
         estimate = self.loop.force_estimate
         if estimate is not None:
             # the reading of the previous step's torque, as the eager loop takes it right after MuJoCo's step; at
@@ -98,5 +99,5 @@ class DemoStepModule(nn.Module):
         xd = (J6[..., :3, :] @ qd[..., None])[..., 0]
         xdd = (xd - self.xd_prev) / self.dt
         self.xd_prev.copy_(xd)
-        F_true, F_meas = self.world.forces_at(x, xd, xdd, s, noise)
+        F_true, F_meas = self.world.forces_at(x, xd, xdd, s, noise, human)
         return (F_true, x, xd) + self.loop.loop_step(q, qd, F_meas, k, s, explore)

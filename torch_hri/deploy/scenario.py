@@ -23,7 +23,7 @@ Shapes: t () float64; x, ẋ (B, 3) with B = 1 for the deployed loop; forces (B,
 from __future__ import annotations
 
 import math
-from typing import Tuple
+from typing import Optional, Tuple
 
 import torch
 from torch import Tensor, nn
@@ -113,16 +113,21 @@ class ScenarioModule(nn.Module):
         self.xd_prev.zero_()
 
     @torch.jit.export
-    def forces_at(self, x: Tensor, xd: Tensor, xdd: Tensor, s: Tensor, noise: Tensor) -> Tuple[Tensor, Tensor]:
+    def forces_at(self, x: Tensor, xd: Tensor, xdd: Tensor, s: Tensor, noise: Tensor,
+                  human: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
         """(F_true, F_meas): (1, 3) at task coordinates x, ẋ, ẍ (1, 3), exosystem s (1, 3, 2) and
-        standard-normal noise (1, 3) (the formulas of the module docstring)."""
+        standard-normal noise (1, 3) (the formulas of the module docstring). ``human`` (()): a factor on the
+        human's true and measured force (0: nobody holds the TCP); None: 1."""
         x_e = self.G2 * s[..., 1]
         F_env = -(self.C_e * xd + self.G_e * (x - x_e)) - self.M_e * xdd
         x_d = self.G1 * s[..., 0]
         xd_d = self.G1 * self.F1 * s[..., 0]
         F_h = self.stiffness * (x_d - x) + self.damping * (xd_d - xd)
         F_h = F_h.clamp(-self.max_force, self.max_force)
-        return F_env + F_h, F_env + (F_h + self.noise_std * noise)
+        F_h_meas = F_h + self.noise_std * noise
+        if human is not None:
+            F_h, F_h_meas = human * F_h, human * F_h_meas
+        return F_env + F_h, F_env + F_h_meas
 
     def forward(self, t: Tensor, p: Tensor, v: Tensor) -> Tuple[Tensor, Tensor]:
         """(F_true, F_meas): (1, 3) each at time t () and world TCP position / velocity p, v (1, 3)."""
@@ -133,4 +138,4 @@ class ScenarioModule(nn.Module):
         s = self.exo(k)
         counter = k * 3 + torch.arange(3, dtype=torch.int64, device=k.device)
         noise = counter_normal(self.key, counter).to(p.dtype).reshape(1, 3)
-        return self.forces_at(x, v, xdd, s, noise)
+        return self.forces_at(x, v, xdd, s, noise, None)

@@ -674,8 +674,44 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
                         help="what steps the 1 kHz loop: 'compiled' (torch.compile of the whole step, checked against "
                              "eager over the first 100 ms; the Panda only, other arms run eager with a note) or "
                              "'eager' (default: $TORCH_HRI_ENGINE, else compiled)")
+    parser.add_argument("--viewer", action="store_true",
+                        help="run live in MuJoCo's viewer, paced to real time: Ctrl + right-drag on the robot is the "
+                             "human (human.scripted=true adds the scripted one); N starts a new cycle, Esc quits; "
+                             "needs a display (headless: xvfb-run -a)")
+    parser.add_argument("--record", default=None, metavar="FILE",
+                        help="with --viewer: save the session (the person's held anchor per step, the switch steps, "
+                             "the config) as JSON for --replay")
+    parser.add_argument("--replay", default=None, metavar="FILE",
+                        help="rerun a --record'ed viewer session in batch mode (its config and engine; no viewer)")
     args = parser.parse_args(argv)
-    cfg = config_from_args(HRIDemoConfig, args)
+    record = None
+    if args.replay is not None:
+        if args.viewer or args.record:
+            raise ValueError("--replay: reruns a recorded session without a viewer; drop --viewer / --record")
+        if args.overrides or args.config != DEFAULT_CONFIG:
+            raise ValueError("--replay: the session's config comes from its record; drop --config / --set")
+        from torch_hri.config import from_dict
+        from torch_hri.hri.live import load_record
+
+        record = load_record(args.replay)
+        cfg = from_dict(HRIDemoConfig, record.config)
+        args.engine = record.engine if record.engine in ENGINES else args.engine
+    else:
+        cfg = config_from_args(HRIDemoConfig, args)
+    if args.record is not None and not args.viewer:
+        raise ValueError("--record: records a --viewer session; add --viewer")
+    if args.viewer:
+        from torch_hri.hri.viewer import display_error
+
+        why = display_error()
+        if why is not None:
+            raise ValueError(why)
+    live_mode = args.viewer or record is not None
+    if cfg.human.scripted is False and not live_mode:
+        raise ValueError("config key 'human.scripted': false leaves the batch demo without a human; it is for --viewer "
+                         "(the mouse is the human)")
+    scripted = cfg.human.scripted if cfg.human.scripted is not None else not live_mode
+    cfg.human.scripted = scripted
     arm = None
     if args.robot is not None:
         from torch_hri.robots.serial_arm import SerialArm
@@ -716,7 +752,23 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         writer = SummaryWriter(str(out / "tb"))
     try:
         try:
-            res = loop.run(progress=cfg.output.progress, writer=writer)
+            session, live = None, None
+            if args.viewer:
+                from torch_hri.hri.live import LiveRecord
+                from torch_hri.hri.viewer import ViewerSession
+
+                session = live = ViewerSession(loop, LiveRecord(to_dict(cfg), loop.engine.name), scripted=scripted)
+            elif record is not None:
+                from torch_hri.hri.live import RecordReplay
+
+                live = RecordReplay(record, scripted)
+            try:
+                res = loop.run(progress=cfg.output.progress and live is None, writer=writer, live=live)
+            finally:
+                if session is not None:
+                    session.close()
+            if session is not None and args.record is not None:
+                session.record.save(args.record)
             # held-out replays under the initial, learned and optimal laws: after the run, from a fresh plant
             # state, with the loop's state restored, so nothing above changes (torch_hri.hri.replay)
             rep = replay_after_run(loop) if cfg.phases.replay > 0 and loop.learned is not None else None
@@ -740,6 +792,15 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         wall = time.perf_counter() - t0
         result = build_result(res, cfg, wall)
         result["engine"] = engine
+        if session is not None or record is not None:
+            result["live"] = {"mode": "viewer" if session is not None else "replay",
+                              "record": args.record if session is not None else args.replay,
+                              "scripted_human": scripted, "steps": res.timing["steps"],
+                              "stopped_early": res.timing["stopped_early"],
+                              "switch_steps": (session or live).record.switch_steps,
+                              "cycle_starts": (session or live).record.cycle_starts,
+                              "held_steps": len((session or live).record.anchors),
+                              "pacing": session.pacing() if session is not None else None}
         result["summary"]["engine"] = res.timing["engine"]
         if rep is not None:
             result.update(replay_summary(rep))

@@ -142,6 +142,9 @@ class HumanModelConfig:
     damping: float = 20.0  # D_h [N·s/m]
     noise_std: float = 0.1  # N, white noise on the measured force (a wrist F/T sensor's order)
     max_force: float = 40.0  # N per axis
+    # the scripted human (the exosystem's target, Sec. 3.2) acts: null = true in the batch demo, false in --viewer
+    # (where the mouse is the human); true in the viewer adds it (tests, unattended runs)
+    scripted: Optional[bool] = None
 
 
 @dataclasses.dataclass

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 import time
 from types import SimpleNamespace
 from typing import TYPE_CHECKING, Callable, Optional
@@ -50,6 +51,7 @@ from .admittance import AXES, impedance_from_gain
 from .builders import build_admittance, build_inner
 from .calibration import ForceBias, calibration_targets, fit_force_bias
 from .checkpoint import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint
+from .live import LiveHooks
 from .engine import (CHECK_STEPS, CHECK_TOL_Q, CHECK_TOL_TAU, ENGINES, CompiledEngine, EagerEngine,
                      compiled_engine_refusal)
 from .config import (AdmittanceConfig, ContactConfig, HRIDemoConfig, HumanModelConfig, IKConfig, InnerLoopConfig,
@@ -73,14 +75,14 @@ __all__ = [
     "NominalFeedforward", "LearnedLaw",
 ]
 
-_LOG_KEYS = ("t", "phase", "F", "u", "x", "xd", "x_r", "xd_r", "x_d", "x_e", "q", "q_r", "z1", "k_a", "k_b", "tau",
+_LOG_KEYS = ("t", "phase", "F", "F_true", "u", "x", "xd", "x_r", "xd_r", "x_d", "x_e", "q", "q_r", "z1", "k_a", "k_b", "tau",
              "margin", "w_norm", "nn_out", "saturated")
 
 
 @dataclasses.dataclass
 class DoubleLoopResult:
     """Logs every ``log_every`` inner steps (S samples, robot 0): t (S,), phase (S,) 0/1/2,
-    F (S, 3) measured force, u (S, 3), x / x_r / x_d / x_e (S, 3) [m, from home], q, q_r, z1,
+    F (S, 3) measured force, F_true (S, 3) the force on the TCP, u (S, 3), x / x_r / x_d / x_e (S, 3) [m, from home], q, q_r, z1,
     k_a, k_b, tau (S, 7), margin (S,), w_norm (S,), nn_out (S, 7). Outer samples: u_outer,
     y_outer, cost_outer (K, 3) and phase_outer (K,). ``learned`` is the phase-2 result;
     ``metrics`` summary numbers (with sensing on, ``metrics["command"]``: the
@@ -172,7 +174,7 @@ class DoubleLoop:
     def run(self, *, progress: bool = False, writer=None,
             on_learned: Callable[[LearnedLaw], None] | None = None,
             replay: "ReplayPlan | None" = None, engine=None, max_steps: int | None = None,
-            trace: dict | None = None) -> DoubleLoopResult:
+            trace: dict | None = None, live: LiveHooks | None = None) -> DoubleLoopResult:
         """Simulate the whole schedule and return the logs, the learned law and the summary.
 
         ``writer``: a TensorBoard ``SummaryWriter``; scalars are logged every ``output.tb_every``
@@ -187,6 +189,8 @@ class DoubleLoop:
         :meth:`use_engine`; an :class:`~torch_hri.hri.engine.EagerEngine` by default).
         ``max_steps``: stop after this many steps, before any learning (the engine check's short runs);
         ``trace``: a dict that gets the true q and the applied τ of every step, ``{"q": (S, n), "tau": (S, n)}``.
+        ``live``: a person in the loop (:class:`~torch_hri.hri.live.LiveHooks`: the held anchor as the human's
+        target, the solve in the background, new cycles, an early stop); None: the batch demo.
         Raises RuntimeError when q_r leaves the shrunk joint limits or z1 leaves the barrier.
         """
         cfg, o, sch, dt = self.cfg, self.cfg.outer, self.schedule, self.dt
@@ -222,46 +226,79 @@ class DoubleLoop:
         k_outer, t_solve = 0, 0.0
         lo, hi = self.barrier.lower, self.barrier.upper
         no_explore = torch.zeros(3, dtype=torch.float64)
-        it = range(n_steps)
+        bar = None
         if progress:
             from tqdm import tqdm
 
-            it = tqdm(it, desc="double loop", unit="step", mininterval=1.0)
+            bar = tqdm(total=n_steps, desc="double loop", unit="step", mininterval=1.0)
+        live = live if live is not None else LiveHooks()
+        live.start(self, panda.fk(st.q)[0])
+
+        def learned(ll: LearnedLaw) -> None:
+            if on_learned is not None:
+                on_learned(ll)
+            live.on_learned(ll)
+        behaviour_L = self.admittance.L.clone()  # a new live cycle starts from it
+        solver: Optional[threading.Thread] = None
+        switched, stopped = False, False
 
         t_start = time.perf_counter()
-        step_s = [0.0] * n_steps  # wall time of each whole 1 ms step, the phase-2 solve taken out
+        step_s = []  # wall time of each whole 1 ms step, the phase-2 solve taken out
+        k, k0, k_end = 0, 0, n_steps  # k0: the current cycle's first step (a live session may start new ones)
         with torch.no_grad():  # MuJoCo is not differentiable: no graph is needed in the closed loop
-            for k in it:
+            while k < k_end:
                 t_step = time.perf_counter()
-                phase = sch.phase(k)
-                if k == sch.n_collect and replay is None:  # end of collection: learn (phase 2) on the recorded episodes
+                kc = k - k0
+                phase = sch.phase(kc)
+                if kc == sch.n_collect and replay is None:  # end of collection: learn (phase 2) on the recorded episodes
                     episodes.end_episode()
-                    t_solve = self._learn(episodes, writer, on_learned)
-                    t_step += t_solve
-                if k == sch.n_collect + sch.n_learn and self.learned is not None and replay is None:
-                    # an axis whose solve did not converge keeps the behaviour law (reported, not hidden)
-                    ok = self.learned.result.converged & torch.isfinite(self.learned.result.L).flatten(1).all(-1)
-                    eng.set_law(torch.where(ok[:, None, None], self.learned.result.L, self.admittance.L))
+                    if live.background_solve:  # the loop goes on (with the behaviour law) while it solves
+                        solver = threading.Thread(target=self._learn, args=(episodes, writer, learned),
+                                                  daemon=True, name="opfb-solve")
+                        solver.start()
+                    else:
+                        t_solve = self._learn(episodes, writer, learned)
+                        t_step += t_solve
+                if replay is None and not switched and kc >= sch.n_collect + sch.n_learn:
+                    solved = self.learned is not None and (solver is None or not solver.is_alive())
+                    if live.may_switch(k, kc == sch.n_collect + sch.n_learn, solved):
+                        # an axis whose solve did not converge keeps the behaviour law (reported, not hidden)
+                        ok = self.learned.result.converged & torch.isfinite(self.learned.result.L).flatten(1).all(-1)
+                        eng.set_law(torch.where(ok[:, None, None], self.learned.result.L, behaviour_L))
+                        switched = True
+                        live.on_switch(k)
                 if k % sch.n_segment == 0 and k > 0:  # a new episode: new human target and environment position
                     if phase == 0:
                         episodes.end_episode()
+                    if replay is None and live.restart_requested(k):  # a live session's new cycle, from here
+                        if solver is not None:
+                            solver.join()
+                        k0, kc, phase, k_outer, switched, solver = k, 0, 0, 0, False, None
+                        k_end = k + sch.total
+                        self.learned = None
+                        episodes = EpisodeRecorder()
+                        eng.set_law(behaviour_L)
+                        live.on_restart(k)
+                        if bar is not None:
+                            bar.total = k_end
                     if replay is not None:  # replay hook: the plan's next held-out episode (no draw from the noise stream)
                         s = replay.segment(k // sch.n_segment)
                     else:
-                        s = scen.new_segment(k // sch.n_segment, sch.collect_segments) if phase == 0 else scen.new_segment()
+                        s = scen.new_segment(kc // sch.n_segment, sch.collect_segments) if phase == 0 else scen.new_segment()
                     eng.new_episode()
                 outer_sample = k % sch.n_hold == 0
                 explore = None
                 if outer_sample:
                     explore = scen.exploration(k_outer) if phase == 0 else no_explore
-                out = eng.step(k, st.q, st.qd, s, explore)
+                s_k, human = live.human(k, s)
+                out = eng.step(k, st.q, st.qd, s_k, explore, human)
                 if phase == 0:
                     force_error.add(out.F_raw - out.F_true)
                     if self.force_bias is not None:
                         corrected_error.add(out.F - out.F_true)
                 if outer_sample:  # outer sample: y_k and the u_k held for h
                     y, u = out.y, out.u
-                    for name, v in (("u", u[0]), ("y", y[0]), ("s", s[0].clone()), ("phase", phase),
+                    for name, v in (("u", u[0]), ("y", y[0]), ("s", s_k[0].clone()), ("phase", phase),
                                     ("cost", (y[0] @ Qm * y[0]).sum(-1) + o.R * u[0] ** 2)):
                         outer[name].append(v)  # s: the true exosystem states, for checks only
                     if phase == 0:
@@ -279,9 +316,10 @@ class DoubleLoop:
                 if k % cfg.output.log_every == 0:
                     ka, kb = self.barrier.bounds(q_r)
                     for name, v in (("t", torch.tensor(k * dt)), ("phase", torch.tensor(phase)), ("F", out.F[0]),
+                                    ("F_true", out.F_true[0]),
                                     ("u", out.u[0]), ("x", out.x[0]), ("xd", out.xd[0]), ("x_r", out.x_r[0]),
-                                    ("xd_r", out.xd_r[0]), ("x_d", o.G1 * s[0, :, 0]),
-                                    ("x_e", o.G2 * s[0, :, 1]), ("q", st.q[0]), ("q_r", q_r[0]), ("z1", out.z1[0]),
+                                    ("xd_r", out.xd_r[0]), ("x_d", o.G1 * s_k[0, :, 0]),
+                                    ("x_e", o.G2 * s_k[0, :, 1]), ("q", st.q[0]), ("q_r", q_r[0]), ("z1", out.z1[0]),
                                     ("k_a", ka[0]), ("k_b", kb[0]), ("tau", out.tau[0]), ("margin", out.margin[0]),
                                     ("w_norm", eng.weight_norm().reshape(-1)[0]),
                                     ("nn_out", out.nn_out[0]), ("saturated", (out.tau_cmd != out.tau)[0])):
@@ -299,11 +337,23 @@ class DoubleLoop:
                                     ("tau_applied", out.tau_applied)):
                         command_log[name].append(v)
                 s = scen.advance(s)
-                step_s[k] = time.perf_counter() - t_step
+                step_s.append(time.perf_counter() - t_step)
+                live.after_step(k, phase, out)
+                k += 1
+                if bar is not None:
+                    bar.update(1)
+                if live.stop_requested():
+                    stopped = k < k_end
+                    break
+        if bar is not None:
+            bar.close()
+        if solver is not None:
+            solver.join()  # a session that ends while it solves keeps what it learned
+        n_steps = k
         eng.finish()
         if trace is not None:
             trace.update({k: torch.stack(v) for k, v in trace.items()})
-        if self.learned is None and replay is None and max_steps is None:
+        if self.learned is None and replay is None and max_steps is None and not stopped:
             # no learn/apply phase configured: learn on what was collected
             episodes.end_episode()
             t_solve = self._learn(episodes, writer, on_learned)
@@ -333,7 +383,7 @@ class DoubleLoop:
                                 {"loop_s": wall, "solve_s": t_solve, "sim_s": n_steps * dt, "steps": n_steps,
                                  "steps_s": sum(step_s), "step_us": {"p50": pct(0.5), "p99": pct(0.99)},
                                  "calibration_sim_s": cal, "calibration_wall_s": self.calibration_wall_s if cal else 0.0,
-                                 "engine": eng.name})
+                                 "engine": eng.name, "stopped_early": stopped})
 
     def _actuate(self, tau: torch.Tensor, qd_m: torch.Tensor, wrench: torch.Tensor | None = None):
         """The saturated torque (1, n) through the command path (if any, on the measured q̇) to the plant, under the

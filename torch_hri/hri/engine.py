@@ -101,24 +101,28 @@ class EagerEngine:
         self.xd_r, self.xd_prev, self.u = torch.zeros_like(self.x_r), torch.zeros_like(self.x_r), torch.zeros_like(self.x_r)
 
     def set_law(self, L: torch.Tensor) -> None:
+        """The law (3, 1, 4N − 1) from the next outer sample on."""
         self.loop.admittance.set_law(L)
 
     def new_episode(self) -> None:
+        """A new episode: the admittance forgets its windows."""
         self.loop.admittance.reset_history()
 
     def _tcp(self, q: torch.Tensor, qd: torch.Tensor):
         p, _, J6 = self.loop.panda.fk_jacobian(q)
         return p - self.p_home, (J6[..., :3, :] @ qd[..., None])[..., 0]
 
-    def step(self, k: int, q: torch.Tensor, qd: torch.Tensor, s: torch.Tensor, explore: Optional[torch.Tensor]) -> StepOut:
+    def step(self, k: int, q: torch.Tensor, qd: torch.Tensor, s: torch.Tensor, explore: Optional[torch.Tensor],
+             human: float = 1.0) -> StepOut:
         """Step k at the true plant state q, q̇ (1, n), exosystem s (1, 3, 2); ``explore`` (3,) at an outer
-        sample (the exploration, zeros outside the collect phase), None between outer samples."""
+        sample (the exploration, zeros outside the collect phase), None between outer samples; ``human`` the
+        factor on the human's force (:meth:`DemoScenario.forces <torch_hri.hri.scenario.DemoScenario.forces>`)."""
         lp = self.loop
         o, dt, adm = lp.cfg.outer, lp.dt, lp.admittance
         x, xd = self._tcp(q, qd)
         xdd = (xd - self.xd_prev) / dt  # the previous step's TCP acceleration (MuJoCo: q̇⁺ = q̇ + dt q̈)
         self.xd_prev = xd
-        F_true, F_meas = lp.scenario.forces(x, xd, xdd, s)
+        F_true, F_meas = lp.scenario.forces(x, xd, xdd, s, human)
         x_m, xd_m = x, xd  # the TCP as the controller measures it (y of outer.output = measured)
         if lp.sensor is not None:  # the controller's view; the world above acts on the true state
             q, qd, F_meas = lp.sensor(q, qd, F_meas)
@@ -149,6 +153,7 @@ class EagerEngine:
             lp.force_estimate.sense_torque(applied, lp.plant.joint_losses())
 
     def weight_norm(self) -> torch.Tensor:
+        """‖Ŵ‖ per joint of the loop's network (what the logs record)."""
         return self.loop.compensator.weight_norm()
 
     def finish(self) -> None:
@@ -226,7 +231,7 @@ class CompiledEngine:
         self._in = {"q": torch.zeros(1, 7, **f64), "qd": torch.zeros(1, 7, **f64),
                     "k": torch.zeros((), dtype=torch.int64), "s": torch.zeros(1, 3, 2, **f64),
                     "e": torch.zeros(1, 3, **f64), "n": torch.zeros(1, 3, **f64),
-                    "tau": torch.zeros(1, 7, **f64), "loss": torch.zeros(1, 7, **f64)}
+                    "tau": torch.zeros(1, 7, **f64), "loss": torch.zeros(1, 7, **f64), "h": torch.ones((), **f64)}
 
     def twin(self) -> "CompiledEngine":
         """An engine on the uncompiled twin of this module (same numbers up to the compiler's round-off)."""
@@ -238,6 +243,7 @@ class CompiledEngine:
         return other
 
     def start(self, q0: torch.Tensor) -> None:
+        """At t = 0: compile on the first call (outside the timed loop), then every state of the module reset and the loop's current law loaded."""
         if self.compiled and self.compile_s == 0.0:  # compile now (the first call), outside the timed loop
             t0 = time.perf_counter()
             with torch.no_grad():
@@ -249,13 +255,14 @@ class CompiledEngine:
             self._in[name].zero_()
 
     def set_law(self, L: torch.Tensor) -> None:
+        """The law (3, 1, 4N − 1) from the next outer sample on, in the module and in the loop's admittance."""
         self.loop.admittance.set_law(L)  # the loop's record of the law (checkpoint, replays)
         self.module.set_law(L)
 
     def new_episode(self) -> None:
         """Nothing: the module clears its windows at a segment boundary itself (from k)."""
 
-    def _call(self, k: int, q, qd, s, explore):
+    def _call(self, k: int, q, qd, s, explore, human: float = 1.0):
         scen, x = self.loop.scenario, self._in
         if scen.human.cfg.noise_std > 0:  # the draw DemoScenario.forces makes (SimulatedHuman.force)
             x["n"].copy_(torch.randn((1, 3), dtype=torch.float64, generator=scen.generator))
@@ -267,11 +274,14 @@ class CompiledEngine:
         x["qd"].copy_(qd)
         x["k"].fill_(k)
         x["s"].copy_(s)
-        return self._fn(x["q"], x["qd"], x["k"], x["s"], x["e"], x["n"], x["tau"], x["loss"])
+        x["h"].fill_(human)
+        return self._fn(x["q"], x["qd"], x["k"], x["s"], x["e"], x["n"], x["tau"], x["loss"], x["h"])
 
-    def step(self, k: int, q: torch.Tensor, qd: torch.Tensor, s: torch.Tensor, explore: Optional[torch.Tensor]) -> StepOut:
+    def step(self, k: int, q: torch.Tensor, qd: torch.Tensor, s: torch.Tensor, explore: Optional[torch.Tensor],
+             human: float = 1.0) -> StepOut:
+        """Step k (:meth:`EagerEngine.step`'s arguments) through the compiled module."""
         (F_true, x, xd, applied, sent, clipped, tau, tau_cmd, F, y, u, x_r, xd_r, q_r, z1, margin, inside, nn_out,
-         _) = self._call(k, q, qd, s, explore)
+         _) = self._call(k, q, qd, s, explore, human)
         return StepOut(F_true, F, F, x, xd, y, u, x_r, xd_r, q_r, z1, margin, inside, nn_out, tau_cmd, tau, sent,
                        applied, clipped if self.loop.command is not None else None)
 
@@ -285,6 +295,7 @@ class CompiledEngine:
         return self.module.loop._compensators
 
     def weight_norm(self) -> torch.Tensor:
+        """‖Ŵ‖ per joint of the module's network (what the logs record)."""
         return self._compensator().weight_norm()
 
     def finish(self) -> None:
