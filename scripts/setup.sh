@@ -8,8 +8,9 @@ PY=${PYTHON:-python3}
 # System libraries for MuJoCo's offscreen renderer (`--render`): MUJOCO_GL=egl needs libEGL (glvnd)
 # with Mesa's EGL vendor and DRI drivers (software llvmpipe where there is no GPU), MUJOCO_GL=osmesa
 # needs libOSMesa. Installed only as root with apt-get present; a failure here never fails the setup
-# (without them --render prints a one-line skip).
-render_pkgs=(libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libosmesa6)
+# (without them --render prints a one-line skip, and the viewer's test is skipped).
+# xvfb + xauth: a virtual X display for `demo --viewer` headless (`xvfb-run -a`) and its test under software GL.
+render_pkgs=(libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libosmesa6 xvfb xauth)
 if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 && command -v dpkg-query >/dev/null 2>&1; then
   missing=()
   for p in "${render_pkgs[@]}"; do

@@ -34,7 +34,7 @@ def _config_classes() -> dict[tuple[str, ...], type]:
     from torch_hri.inner.config import InnerLoopConfig
     from torch_hri.outer.config import OPFBConfig
 
-    return {("demo",): HRIDemoConfig, ("opfb", "train"): OPFBConfig, ("opfb", "noise"): OPFBConfig,
+    return {("demo",): HRIDemoConfig, ("demo", "bench"): HRIDemoConfig, ("opfb", "train"): OPFBConfig, ("opfb", "noise"): OPFBConfig,
             ("inner", "train"): InnerTrainConfig, ("inner", "eval"): InnerLoopConfig,
             ("panda", "tracking"): PandaTrackingConfig, ("panda", "trials"): PandaTrackingConfig,
             ("tracking",): PandaTrackingConfig, ("warmstart",): WarmstartConfig,

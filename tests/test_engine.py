@@ -98,7 +98,9 @@ def test_demo_cli_compiled_engine_is_checked_and_recorded(tmp_path, monkeypatch,
 
     monkeypatch.setenv("TORCH_HRI_CACHE_DIR", str(tmp_path / "cache"))
     monkeypatch.delenv("TORCHINDUCTOR_CACHE_DIR", raising=False)
-    sets = sum((["--set", s] for s in SHORT), [])
+    # without the encoder's and torque sensor's quantisers: with them a round-off difference becomes a whole quantum at
+    # the first rounding tie (after ~0.2 s here) and the runs are two realisations (docs/engine.md)
+    sets = sum((["--set", s] for s in SHORT + ["sensing.q_resolution=0", "sensing.tau_resolution=0"]), [])
     assert run_cli(hri_demo.main, ["--out", str(tmp_path / "c"), "--engine", "compiled"] + sets) in (0, 3)
     assert run_cli(hri_demo.main, ["--out", str(tmp_path / "e"), "--engine", "eager"] + sets) in (0, 3)
     rc = json.loads((tmp_path / "c" / "result.json").read_text())
@@ -110,5 +112,27 @@ def test_demo_cli_compiled_engine_is_checked_and_recorded(tmp_path, monkeypatch,
     assert eng["compile_s"] > 0 and (tmp_path / "cache" / "inductor").is_dir()
     assert re["engine"]["used"] == "eager" and re["engine"]["check"] is None
     # 2 s of closed loop: round-off of the fused arithmetic stays round-off (the docs give the 30 s numbers)
-    for key in ("K_learned",):
-        assert torch.allclose(torch.tensor(rc[key]), torch.tensor(re[key]), rtol=1e-6, atol=1e-6), key
+    Kc, Ke = torch.tensor(rc["K_learned"]), torch.tensor(re["K_learned"])
+    assert float((Kc - Ke).norm() / Ke.norm()) < 1e-5
+
+
+def test_plant_step_with_the_callers_tcp_rotation_is_the_plant_s_own():
+    """MujocoPlant.step(tcp_rotation=R): the lever arm from the caller's R (the engines pass theirs) gives the
+    FK's own wrench mapping to round-off, forces and moments; a wrong shape or several steps are refused."""
+    from torch_hri.sim.mujoco_plant import MujocoPlant
+
+    a, b = MujocoPlant(1, seed=3), MujocoPlant(1, seed=3)
+    q0 = a.kin.q_home[None].double()
+    sa, sb = a.reset(q0), b.reset(q0)
+    tau = torch.full((1, 7), 0.5, dtype=torch.float64)
+    for w in (torch.tensor([[3.0, -2.0, 5.0]], dtype=torch.float64),
+              torch.tensor([[3.0, -2.0, 5.0, 0.1, 0.2, -0.3]], dtype=torch.float64)):
+        for _ in range(30):
+            sa, sb = a.step(tau, w, tcp_rotation=a.kin.fk(sa.q)[1]), b.step(tau, w)
+        torch.testing.assert_close(sa.q, sb.q, rtol=0, atol=1e-15)
+        torch.testing.assert_close(sa.qd, sb.qd, rtol=0, atol=1e-13)
+    assert float((sa.q - q0).abs().max()) > 1e-3  # the wrench and torque moved the arm
+    with pytest.raises(ValueError, match="tcp_rotation"):
+        a.step(tau, w, n_steps=2, tcp_rotation=a.kin.fk(sa.q)[1])
+    with pytest.raises(ValueError, match="tcp_rotation"):
+        a.step(tau, w, tcp_rotation=torch.eye(3, dtype=torch.float64))

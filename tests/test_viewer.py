@@ -23,23 +23,25 @@ TINY = ["phases.collect=1", "phases.segment=0.5", "phases.learn=0.5", "phases.ap
 @pytest.mark.slow
 @pytest.mark.skipif(shutil.which("xvfb-run") is None, reason="xvfb-run not installed (scripts/setup.sh installs it)")
 def test_viewer_session_under_xvfb_pushes_the_plant_and_the_sensor(tmp_path):
-    """2 s live in the passive viewer (software GL): the perturbation held 5 cm ahead of the hand for 1.2 s is the
-    human's force on the plant (up to its spring's 10 N) and the wrist sensor reads it; the TCP yields; the
-    recorded session replays in batch mode to the last bit; a screenshot is saved (tmp_path/viewer.png)."""
+    """2 s live in the passive viewer (software GL), scripts/viewer_session.py: the perturbation held 5 cm ahead of
+    the hand for 1.2 s is the human's force on the plant (up to its spring's 10 N) and the wrist sensor reads it as
+    any contact force; the TCP yields; the recorded session replayed by ``demo --replay`` gives the live run's
+    result.json numbers; a screenshot is saved (tmp_path/viewer.png)."""
     env = dict(os.environ, MUJOCO_GL="glfw", OMP_NUM_THREADS="1")
     env.pop("DISPLAY", None)
     p = subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 1280x720x24", sys.executable,
-                        str(ROOT / "tests" / "scripts" / "viewer_session.py"), str(tmp_path)],
-                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+                        str(ROOT / "scripts" / "viewer_session.py"), str(tmp_path)] + sum((["--set", s] for s in TINY), []),
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
     r = json.loads((tmp_path / "session.json").read_text())
-    assert r["steps"] == 2000 and r["learned"] and r["switch_steps"] == [1500]
+    assert r["steps"] == 2000 and r["learned"] and r["switch_steps"] == [1500] and r["replay_exit"] in (0, 3)
     assert 1100 <= r["held_steps"] <= 1210  # held from its first frame after 0.3 s to 1.5 s
-    assert r["F_true_x_push_max"] > 5.0  # the spring's pull reached the plant (10 N at its full 5 cm stretch)
-    assert r["F_meas_vs_true_max_dev"] < 1e-9  # and the sensor model measured it as any contact force
-    assert r["x_push"] > 0.01  # the robot yielded toward the mouse
-    assert r["replay_max_abs_dq"] == 0.0 and r["replay_max_abs_dF"] == 0.0 and r["replay_same_K"]
+    assert r["F_true_push_max_N"][0] > 5.0  # the spring's pull reached the plant (10 N at its full 5 cm stretch)
+    assert r["F_meas_vs_true_push_max_dev_N"] < 1e-9  # and the sensor model measured it as any contact force
+    assert r["x_push_max_m"] > 0.01  # the robot yielded toward the mouse
+    assert all(r["replay_equal"].values()) and all(r["replay_summary_equal"].values()), r["replay_equal"]
     assert r["pacing"]["frames"] > 100
+    assert (tmp_path / "viewer_force.png").is_file()
     if r["screenshot"] is not None:  # Pillow without XCB support cannot grab: the session runs all the same
         assert (tmp_path / "viewer.png").stat().st_size > 10_000
 

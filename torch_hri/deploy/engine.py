@@ -34,7 +34,7 @@ from .scenario import ScenarioModule
 __all__ = ["DemoStepModule", "STEP_OUTPUTS"]
 
 #: the names of :meth:`DemoStepModule.forward`'s outputs, in order
-STEP_OUTPUTS = ("F_true", "x", "xd", "tau_applied", "tau_sent", "rate_clipped", "tau", "tau_cmd", "F_meas", "y",
+STEP_OUTPUTS = ("F_true", "x", "xd", "R_tcp", "tau_applied", "tau_sent", "rate_clipped", "tau", "tau_cmd", "F_meas", "y",
                 "u", "x_r", "xd_r", "q_r", "z1", "margin", "inside", "nn_out", "q_meas")
 
 
@@ -49,7 +49,7 @@ class DemoStepModule(nn.Module):
 
     ``forward(q, qd, k, s, explore, noise, tau_prev, losses_prev, human)`` (human (): the factor on the human's
     force, 1 a person holds the TCP, 0 nobody) returns the tuple of :data:`STEP_OUTPUTS`:
-    F_true, x, ẋ (1, 3) of the world, then what :meth:`DeployedDoubleLoop.loop_step` returns.
+    F_true, x, ẋ (1, 3) and the TCP's orientation (1, 3, 3) of the world, then what :meth:`DeployedDoubleLoop.loop_step` returns.
     """
 
     def __init__(self, loop: DeployedDoubleLoop, cfg: HRIDemoConfig, human_noise_std: float) -> None:
@@ -94,10 +94,10 @@ class DemoStepModule(nn.Module):
             # the reading of the previous step's torque, as the eager loop takes it right after MuJoCo's step; at
             # k = 0 it is never used (the observer is 0 until it has a previous sample)
             estimate.sense_torque(tau_prev, torch.clamp(k - 1, min=0), losses_prev)
-        p, _, J6 = self.panda.fk_jacobian(q)
+        p, R, J6 = self.panda.fk_jacobian(q)
         x = p - self.loop.p_home
         xd = (J6[..., :3, :] @ qd[..., None])[..., 0]
         xdd = (xd - self.xd_prev) / self.dt
         self.xd_prev.copy_(xd)
         F_true, F_meas = self.world.forces_at(x, xd, xdd, s, noise, human)
-        return (F_true, x, xd) + self.loop.loop_step(q, qd, F_meas, k, s, explore)
+        return (F_true, x, xd, R) + self.loop.loop_step(q, qd, F_meas, k, s, explore)

@@ -9,6 +9,7 @@
     torch-hri generalization ...             (python -m eval.panda_generalization)
     torch-hri export --out DIR [--check CSV] (python -m eval.export)
     torch-hri deploy bench                   (python -m eval.bench_deploy)
+    torch-hri demo bench                     (python -m eval.bench_engine)
     torch-hri sweep --config configs/sweep_*.yaml --out DIR   (python -m eval.sweep)
 
 Everything after the subcommand is handed to the experiment's ``main`` unchanged, so
@@ -29,6 +30,7 @@ __all__ = ["COMMANDS", "main"]
 #: subcommand words -> (module under torch_hri.experiments, python -m twin, one-line description)
 COMMANDS: dict[tuple[str, ...], tuple[str, str, str]] = {
     ("demo",): ("hri_demo", "eval.hri_demo", "the full double-loop Panda demo (the main job)"),
+    ("demo", "bench"): ("engine_bench", "eval.bench_engine", "the demo's loop on both engines against a bare mj_step"),
     ("opfb", "train"): ("opfb_train", "train.opfb", "learn the interaction law from I/O data (VI / PI)"),
     ("opfb", "eval"): ("opfb_eval", "eval.opfb", "figures and gains of an opfb train run"),
     ("opfb", "bench"): ("opfb_bench", "eval.bench_opfb", "batched OPFB solver benchmark"),

@@ -330,7 +330,7 @@ class DoubleLoop:
                     trace.setdefault("q", []).append(st.q[0].clone())
                     trace.setdefault("tau", []).append(out.tau_applied[0].clone())
                 qd_true = st.qd
-                st = plant.step(out.tau_applied, out.F_true)
+                st = plant.step(out.tau_applied, out.F_true, tcp_rotation=out.R_tcp)
                 eng.after_plant(out.tau_applied)
                 if self.command is not None:
                     for name, v in (("tau_cmd", out.tau_sent), ("qd", qd_true), ("rate_clipped", out.rate_clipped),

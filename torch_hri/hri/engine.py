@@ -53,7 +53,8 @@ CHECK_TOL_Q, CHECK_TOL_TAU = 1e-9, 1e-6
 class StepOut:
     """What one step of an engine gives the loop (robot 0 of batch 1; tensors (1, ·)).
 
-    F_true: the force the world puts on the TCP (to the plant); F_raw: the force as measured (wrist sensor or
+    F_true: the force the world puts on the TCP (to the plant); R_tcp (1, 3, 3): the TCP's orientation (the
+    plant's lever arm for F_true); F_raw: the force as measured (wrist sensor or
     joint-torque estimate); F: what the outer loop and the controller use (F_raw less the calibrated bias, if
     any); x, xd: the true TCP position from home and velocity; y (1, 3, 3): this step's outer output
     [ẋ, x, s1] per axis; u (1, 3): the held interaction input; x_r, xd_r: the virtual reference before this
@@ -62,6 +63,7 @@ class StepOut:
     path)."""
 
     F_true: torch.Tensor
+    R_tcp: torch.Tensor
     F_raw: torch.Tensor
     F: torch.Tensor
     x: torch.Tensor
@@ -109,7 +111,8 @@ class EagerEngine:
         self.loop.admittance.reset_history()
 
     def _tcp(self, q: torch.Tensor, qd: torch.Tensor):
-        p, _, J6 = self.loop.panda.fk_jacobian(q)
+        p, R, J6 = self.loop.panda.fk_jacobian(q)
+        self._R = R
         return p - self.p_home, (J6[..., :3, :] @ qd[..., None])[..., 0]
 
     def step(self, k: int, q: torch.Tensor, qd: torch.Tensor, s: torch.Tensor, explore: Optional[torch.Tensor],
@@ -120,6 +123,7 @@ class EagerEngine:
         lp = self.loop
         o, dt, adm = lp.cfg.outer, lp.dt, lp.admittance
         x, xd = self._tcp(q, qd)
+        R_tcp = self._R
         xdd = (xd - self.xd_prev) / dt  # the previous step's TCP acceleration (MuJoCo: q̇⁺ = q̇ + dt q̈)
         self.xd_prev = xd
         F_true, F_meas = lp.scenario.forces(x, xd, xdd, s, human)
@@ -143,7 +147,7 @@ class EagerEngine:
         tau, _ = lp.saturation(tau_cmd)
         sent, applied, clipped = lp.command(tau, qd) if lp.command is not None else (tau, tau, None)
         lp.controller.adapt(diag, dt)
-        return StepOut(F_true, F_raw, F_meas, x, xd, y, self.u, x_r_k, xd_r_k, q_r, diag.z1, diag.margin, diag.inside,
+        return StepOut(F_true, R_tcp, F_raw, F_meas, x, xd, y, self.u, x_r_k, xd_r_k, q_r, diag.z1, diag.margin, diag.inside,
                        diag.nn_out, tau_cmd, tau, sent, applied, clipped)
 
     def after_plant(self, applied: torch.Tensor) -> None:
@@ -280,9 +284,9 @@ class CompiledEngine:
     def step(self, k: int, q: torch.Tensor, qd: torch.Tensor, s: torch.Tensor, explore: Optional[torch.Tensor],
              human: float = 1.0) -> StepOut:
         """Step k (:meth:`EagerEngine.step`'s arguments) through the compiled module."""
-        (F_true, x, xd, applied, sent, clipped, tau, tau_cmd, F, y, u, x_r, xd_r, q_r, z1, margin, inside, nn_out,
+        (F_true, x, xd, R, applied, sent, clipped, tau, tau_cmd, F, y, u, x_r, xd_r, q_r, z1, margin, inside, nn_out,
          _) = self._call(k, q, qd, s, explore, human)
-        return StepOut(F_true, F, F, x, xd, y, u, x_r, xd_r, q_r, z1, margin, inside, nn_out, tau_cmd, tau, sent,
+        return StepOut(F_true, R, F, F, x, xd, y, u, x_r, xd_r, q_r, z1, margin, inside, nn_out, tau_cmd, tau, sent,
                        applied, clipped if self.loop.command is not None else None)
 
     def after_plant(self, applied: torch.Tensor) -> None:

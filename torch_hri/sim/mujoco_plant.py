@@ -330,10 +330,12 @@ class MujocoPlant:
         return x
 
     # ------------------------------------------------------------------ stepping
-    def tcp_wrench_to_xfrc(self, q: torch.Tensor, wrench: torch.Tensor) -> torch.Tensor:
-        """Body wrench (B, 6) [force; moment about the body COM] equal to ``wrench`` acting at the TCP."""
+    def tcp_wrench_to_xfrc(self, q: torch.Tensor, wrench: torch.Tensor,
+                           rotation: torch.Tensor | None = None) -> torch.Tensor:
+        """Body wrench (B, 6) [force; moment about the body COM] equal to ``wrench`` acting at the TCP; ``rotation``
+        (B, 3, 3): the TCP's orientation at q when the caller has it (else the kinematics' FK computes it)."""
         self._check_open("tcp_wrench_to_xfrc")
-        _, R = self.kin.fk(q)
+        R = self.kin.fk(q)[1] if rotation is None else rotation
         lever = R @ self._lever_tcp.to(q.dtype)  # (B, 3) TCP minus the wrench body's COM
         f = wrench[..., :3]
         moment = torch.linalg.cross(lever, f, dim=-1)
@@ -342,13 +344,15 @@ class MujocoPlant:
         return torch.cat([f, moment], -1)
 
     def step(self, tau: torch.Tensor, wrench: torch.Tensor | None = None, n_steps: int = 1,
-             body_wrench: dict | None = None) -> PlantState:
+             body_wrench: dict | None = None, tcp_rotation: torch.Tensor | None = None) -> PlantState:
         """Advance all robots ``n_steps`` timesteps holding ``tau: (B, n)`` and ``wrench: (B, 3|6)`` (world frame).
 
         ``body_wrench``: ``{body_id: (B, 6)}``, extra world-frame [force; torque] on those bodies, the force
         at the body's centre of mass (MuJoCo's ``xfrc_applied`` as it is, e.g. a link bump of
         :mod:`torch_hri.sim.disturbance`), held over the steps; added to the TCP wrench on the same body.
         Nothing else sees it (no sensor, no controller). None: no extra wrench.
+        ``tcp_rotation``: (B, 3, 3) the TCP's orientation at the current q, when the caller computed it already (the
+        demo's engines do, for the TCP velocity); it saves the FK of the wrench's lever arm. One step only.
 
         Raises ValueError for a wrong shape or NaN/inf ``tau`` / ``wrench`` / ``body_wrench`` or an unknown
         body index, RuntimeError if the plant is closed, :class:`SimulationDiverged` if a robot's state
@@ -372,6 +376,9 @@ class MujocoPlant:
                 raise ValueError("wrench: contains NaN or inf")
         if not isinstance(n_steps, int) or n_steps < 1:
             raise ValueError(f"n_steps: expected a positive integer, got {n_steps!r}")
+        if tcp_rotation is not None and (n_steps != 1 or tuple(tcp_rotation.shape) != (B, 3, 3)):
+            raise ValueError(f"tcp_rotation: expected shape ({B}, 3, 3) and n_steps = 1 (the lever follows the "
+                             f"state), got {tuple(tcp_rotation.shape)} with n_steps = {n_steps}")
         extra = self._body_wrench_np(body_wrench)
         sat = np.abs(tau_np) > self._lim_np
         tau_c = np.clip(tau_np, -self._lim_np, self._lim_np)
@@ -384,7 +391,14 @@ class MujocoPlant:
             if w_np is not None:
                 # the lever arm follows the state; the same q tensor a controller just used hits the
                 # kinematics' FK cache when the plant and the controller share one Panda instance
-                self._ctrl[:, 0, xs] = self.tcp_wrench_to_xfrc(self._q_cpu(), w_np).numpy()
+                if tcp_rotation is None:
+                    self._ctrl[:, 0, xs] = self.tcp_wrench_to_xfrc(self._q_cpu(), w_np).numpy()
+                else:  # the same lever arm and moment in numpy: a few µs, where torch's small ops cost tens
+                    R = tcp_rotation.detach().to("cpu", torch.float64).numpy()
+                    f = w_np.numpy()
+                    lever = R @ self._lever_tcp.to(torch.float64).numpy()
+                    self._ctrl[:, 0, xs.start:xs.start + 3] = f[:, :3]
+                    self._ctrl[:, 0, xs.start + 3:xs.stop] = np.cross(lever, f[:, :3]) + (f[:, 3:] if f.shape[1] == 6 else 0.0)
             if self._extra_bodies:
                 self._apply_body_wrench(extra, xs, tcp_written=w_np is not None)
             new = self._advance()
