@@ -28,7 +28,7 @@ sim:
   start_on_reference_velocity: true
   disturbance_scale: 1.0
 task:
-  radius: 0.1
+  radius: null  # sized from the model (torch_hri.tasks.placement)
   period: 5.0
   fd_step: 0.001
 pd:

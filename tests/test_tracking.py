@@ -86,11 +86,12 @@ def test_bad_inputs_are_one_line_errors_before_any_file(tmp_path):
     urdf.write_text(urdf_from_mujoco(SerialArm.from_file(asset_path("ur5e.xml")).model, "tcp"))
     with pytest.raises(ValueError, match="is a URDF"):
         tracking.main(["--robot", str(urdf), "--tcp", "tcp", "--out", str(out)] + SHORT)
-    # a home pose whose circle runs into a joint limit: refused before any file or simulation
+    # a home pose whose circle (of the radius asked for) runs into a joint limit: refused before any file or
+    # simulation (without task.radius the circle would be shrunk to fit: torch_hri.tasks.placement)
     near = tmp_path / "near.xml"
     near.write_text(asset_path("ur5e.xml").read_text().replace('qpos="0 -1.9 1.9 ', 'qpos="6.2 -1.9 1.9 '))
-    with pytest.raises((ValueError, RuntimeError), match="bound_margin|did not converge"):
-        tracking.main(["--robot", str(near), "--out", str(out)] + SHORT)
+    with pytest.raises((ValueError, RuntimeError), match="bound_margin|did not converge|no circle"):
+        tracking.main(["--robot", str(near), "--out", str(out), "--set", "task.radius=0.1"] + SHORT)
     assert not out.exists()
 
 

@@ -4,8 +4,9 @@ registered controller) on a perturbed MuJoCo plant.
 ``torch-hri panda tracking`` (:mod:`torch_hri.experiments.panda_tracking`) runs it on the closed-form
 Panda, ``torch-hri tracking --robot FILE`` (:mod:`torch_hri.experiments.tracking`) on any arm's file.
 
-The task is fixed (torch_hri.tasks.circle): a TCP circle of radius 0.1 m, period 5 s, in the y–z
-plane through the home TCP, turned into joint references by IK, with the paper's disturbance
+The task (torch_hri.tasks.circle): a TCP circle of ``task.radius`` (0.1 m on the Panda; null: placed
+and sized from the model, torch_hri.tasks.placement), period 5 s, in the y–z plane through the home
+TCP, turned into joint references by an IK that keeps q_r ``task.limit_margin`` inside the limits, with the paper's disturbance
 f(t) = [sin t + 1, cos t + 0.5, 0] N acting on the TCP (and measured exactly by the controllers that
 use it). The plant is the arm's MuJoCo file with ±20 % link masses/inertias, extra joint damping and
 Coulomb friction (seeded); every controller gets the nominal gravity compensation the real robot
@@ -13,11 +14,12 @@ adds in torque mode and the same torque limits (87/12 N·m on the Panda, applied
 
 Writes ``DIR/result.json`` ({"controllers": {name: metrics}}, the metrics defined in
 torch_hri.sim.closed_loop), ``DIR/config.yaml``, PNGs like the paper's Figs 9–13 and TensorBoard
-logs under ``DIR/tb``.
+logs under ``DIR/tb``. ``result["collisions"]`` lists the contacts between the arm's bodies at home and
+along the task (:func:`check_collisions`); ``sim.collisions: false`` switches contacts off in the plant.
 
 A controller that fails (it raises, e.g. refusing a measured error outside its barrier, returns a
 non-finite torque, or the plant diverges under it: :class:`ControllerFailed`) stops only itself: its
-entry is ``{"failed": true, "cause", "error_type", "t_failed_s", "wall_time_s"}`` in place of the
+entry is ``{"failed": true, "error", "cause", "error_type", "t_failed_s", "wall_time_s"}`` in place of the
 metrics (every successful entry has ``"failed": false``), ``result["failed"]`` lists the dotted paths
 of the failed entries (``"controllers.ablf_nn"``, ``"other_settings.controllers.ablf_nn"``,
 ``"ablations.ablf_no_nn"``), the other controllers run and are reported as usual, and
@@ -48,14 +50,20 @@ from torch_hri.io import atomic_write_json, atomic_write_text
 from torch_hri.robots.panda import Panda
 from torch_hri.robots.perturb import PlantSection
 from torch_hri.sim import MujocoPlant
+from torch_hri.sim.contacts import contacts_at, set_contacts
 from torch_hri.sim.disturbance import LinkDisturbance, LinkDisturbanceSection
 from torch_hri.sim.sensing import COMMAND_METRIC_DEFINITIONS, SensingSection, command_metrics, command_path
 from torch_hri.tasks import CircleTask, CircleTaskConfig, JointReference, paper_disturbance, run_tracking, tracking_metrics
+from torch_hri.tasks.placement import place_circle
 from torch_hri.experiments.plotting import pyplot, save_figure
 from torch_hri.validation import check_seed
 
 #: the default comparison (any registered name may be listed: torch_hri.inner.registry)
 CONTROLLERS = ("pd", "pid", "adaptive_nn", "ablf_nn")
+
+#: rad between the IK's range for q_r and the barrier's margined limits (task.limit_margin derived = the larger
+#: ablf.bound_margin + this): q_r may touch the IK's range, the barrier of eq. 39 must stay non-empty there
+LIMIT_CLEARANCE = 0.02
 
 #: a joint this far [rad] outside its range ends the controller's run as diverged: the plant's limit
 #: constraint lets a loaded joint past its limit by far less, so only a blown-up simulation gets there
@@ -78,9 +86,10 @@ class ControllerFailed(RuntimeError):
         self.t_failed_s, self.wall_time_s = t_failed_s, wall_time_s
 
     def record(self) -> dict:
-        """The controller's result.json entry: ``{"failed": true, "cause", "error_type", "t_failed_s", "wall_time_s"}``."""
-        return {"failed": True, "cause": self.cause, "error_type": self.error_type,
-                "t_failed_s": self.t_failed_s, "wall_time_s": self.wall_time_s}
+        """The controller's result.json entry: ``{"failed": true, "error" (one line "ErrorType: cause"), "cause",
+        "error_type", "t_failed_s", "wall_time_s"}``."""
+        return {"failed": True, "error": f"{self.error_type}: {self.cause}", "cause": self.cause,
+                "error_type": self.error_type, "t_failed_s": self.t_failed_s, "wall_time_s": self.wall_time_s}
 
 # ------------------------------------------------------------------------------------------ config
 
@@ -93,6 +102,9 @@ class SimConfig(PlantSection):
     z1_0: Optional[list[float]] = None  # initial error q(0) − q_r(0) per joint [rad] (null: zeros)
     start_on_reference_velocity: bool = True  # q̇(0) = q̇_r(0); false: start at rest
     disturbance_scale: float = 1.0  # multiplies the paper's f(t)
+    # simulate the contacts of the arm's own geoms (false: MuJoCo's mjDSBL_CONTACT on the plant; --no-collisions);
+    # either way result.json lists the contacts at home and along the task (torch_hri.sim.contacts)
+    collisions: bool = True
     # a force/torque pulse on one link that no sensor measures (torch_hri.sim.disturbance); body null: none
     link_disturbance: LinkDisturbanceSection = dataclasses.field(default_factory=LinkDisturbanceSection)
 
@@ -207,6 +219,11 @@ class PandaTrackingConfig:
         if not (math.isfinite(self.sim.t_final) and self.sim.t_final > 0):
             raise ValueError(f"sim.t_final: must be a finite time > 0, got {self.sim.t_final}")
         check_seed("sim.seed", self.sim.seed)
+        r, lm = self.task.radius, self.task.limit_margin
+        if r is not None and not (isinstance(r, (int, float)) and math.isfinite(r) and r > 0):
+            raise ValueError(f"task.radius: must be a finite radius > 0 m (or null: sized from the model), got {r!r}")
+        if lm is not None and not (isinstance(lm, (int, float)) and math.isfinite(lm) and lm >= 0):
+            raise ValueError(f"task.limit_margin: must be a finite margin >= 0 rad (or null: derived), got {lm!r}")
         self.sensing.validate()
         self.sim.link_disturbance.validate()
         for name in ("paper", "tuned"):
@@ -252,6 +269,7 @@ def robot_agnostic_config() -> PandaTrackingConfig:
             for part in path:
                 obj = getattr(obj, part)
             setattr(obj, leaf, None)
+    cfg.task.radius = None  # the circle placed and sized from the model (torch_hri.tasks.placement)
     return cfg
 
 
@@ -293,6 +311,14 @@ def resolve_config(cfg: PandaTrackingConfig, robot, dt: float) -> tuple[PandaTra
             ab.continuous_bound = derive_continuous_bound(robot, ab.bound_margin)
             derived[f"{name}.ablf.continuous_bound"] = float(f"{ab.continuous_bound:.6g}")
     fill(cfg.sim, "z1_0", "sim.z1_0", [0.0] * n)
+    if cfg.task.limit_margin is None:  # q_r kept clear of the barrier margins of both settings blocks
+        cfg.task.limit_margin = max(cfg.tuned.ablf.bound_margin, cfg.paper.ablf.bound_margin) + LIMIT_CLEARANCE
+        derived["task.limit_margin"] = float(f"{cfg.task.limit_margin:.6g}")
+    if cfg.task.radius is None:  # the circle placed and sized from the model (torch_hri.tasks.placement)
+        placement = place_circle(robot, cfg.task)
+        cfg.task.radius = placement.radius
+        derived["task.radius"] = float(f"{placement.radius:.6g}")
+        derived["task.placement"] = placement.describe()
     m0, c0 = cfg.tuned.ablf.bound_margin, cfg.tuned.ablf.continuous_bound
     fill(cfg.pd, "K", "pd.K", lambda: gains(m0, c0).K.tolist())
     fill(cfg.pd, "D", "pd.D", lambda: gains(m0, c0).D.tolist())
@@ -319,18 +345,26 @@ def make_reference(panda, task_cfg: CircleTaskConfig, t_final: float, dt: float)
 
     ``panda``: any robot model with ``fk``/``ik``/``jacobian6``/``jacobian_dot`` (Panda, SerialArm)."""
     T = int(round(t_final / dt))
+    if task_cfg.radius is None:  # a caller that did not resolve the config: place the circle here
+        task_cfg = dataclasses.replace(task_cfg, radius=place_circle(panda, task_cfg).radius)
     # the closed-form Panda of one file is one model whatever the instance; any other robot is keyed on
     # itself (the cache holds it, so its id cannot be recycled)
     who = ("Panda", panda.xml, panda.site) if type(panda).__name__ == "Panda" else ("robot", id(panda))
-    key = who + (task_cfg.radius, task_cfg.period, task_cfg.fd_step, T, dt)
+    key = who + (task_cfg.radius, task_cfg.period, task_cfg.fd_step, task_cfg.limit_margin, T, dt)
     hit = _REF_CACHE.get(key)
     if hit is not None and (who[0] == "Panda" or hit[0] is panda):
         return hit[1]
     t = torch.arange(T, dtype=torch.float64) * dt
     ref = CircleTask(panda, task_cfg).joint_reference(t)
     if not ref.converged:
-        raise RuntimeError(f"task: the IK did not converge along the circle (max residual "
-                           f"{float(ref.ik_residual.max()):.3g}); is the circle of task.radius around the home TCP reachable?")
+        err = ref.ik_task_error if ref.ik_task_error is not None else ref.ik_residual
+        bad = torch.nonzero(ref.ik_residual >= 1e-9)
+        k = int(bad[0]) if bad.numel() else int(torch.argmax(ref.ik_residual))
+        x = [round(float(v), 4) for v in ref.x_d[k]]
+        raise RuntimeError(f"task: the IK did not converge along the circle: point {k} of {T} (t = {float(ref.t[k]):.4g} s, "
+                           f"x_d = {x} m) is out of reach within the joint limits shrunk by task.limit_margin = "
+                           f"{task_cfg.limit_margin or 0.0:g} rad (task error {float(err[k]):.3g}, max over the circle "
+                           f"{float(err.max()):.3g}); shrink task.radius (null: sized from the model) or move the home pose")
     _REF_CACHE[key] = (panda, ref)
     return ref
 
@@ -653,6 +687,8 @@ def run_experiment(cfg: PandaTrackingConfig, panda, out_arg, overwrite: bool, la
         bump = link_disturbance(cfg, plant)  # its body name against the model, before --out
         check_controllers(cfg, panda, ref, cfg.controllers)  # a plugin's constructor and one step, before --out
         _check_builds(cfg, panda, ref)  # and every constructor of the run (the shipped ones' too), before --out
+        collisions = check_collisions(panda, plant, ref)
+        set_contacts(list(plant.models) + [plant.nominal_model], cfg.sim.collisions)
     except (ValueError, RuntimeError):
         plant.close()
         raise
@@ -706,10 +742,14 @@ def run_experiment(cfg: PandaTrackingConfig, panda, out_arg, overwrite: bool, la
         "ablations": ablations,
         "robot": {"model": getattr(panda, "path", None) or "assets/panda.xml", "class": type(panda).__name__,
                   "n_dof": panda.n_dof, "tcp": panda.site, "derived_defaults": derived, **(robot_info or {})},
-        "task": {"radius_m": cfg.task.radius, "period_s": cfg.task.period, "t_final_s": cfg.sim.t_final,
+        "task": {"radius_m": cfg.task.radius, "centre_m": [float(v) for v in CircleTask(panda, cfg.task).centre],
+                 "limit_margin_rad": cfg.task.limit_margin,
+                 "placement": derived.get("task.placement", "task.radius from the config"),
+                 "period_s": cfg.task.period, "t_final_s": cfg.sim.t_final,
                  "dt_s": plant.dt, "disturbance": "f(t) = [sin t + 1, cos t + 0.5, 0] N",
                  "link_disturbance": None if bump is None else bump.describe()},
-        "plant": {"perturbed": cfg.sim.perturb, "seed": cfg.sim.seed,
+        "collisions": collisions,
+        "plant": {"perturbed": cfg.sim.perturb, "seed": cfg.sim.seed, "collisions": cfg.sim.collisions,
                   "mass_scale": plant.perturbations[0].mass_scale.tolist(),
                   "extra_damping": plant.perturbations[0].extra_damping.tolist(),
                   "frictionloss": plant.perturbations[0].frictionloss.tolist()},
@@ -730,6 +770,11 @@ def run_experiment(cfg: PandaTrackingConfig, panda, out_arg, overwrite: bool, la
                       "or the plant diverged); its entry then holds cause, error_type, t_failed_s, wall_time_s "
                       "instead of the metrics",
             "t_failed_s": "simulated time t_k = k dt of the step that failed (k steps completed)",
+            "error": "of a failed entry: one line, 'ErrorType: cause'",
+            "collisions": "contacts (distance < 0) between the arm's bodies at rest at home and at "
+                          f"{COLLISION_SAMPLES} samples of q_r along the task, per body pair: max penetration (m) and "
+                          "max normal force (N, mj_contactForce); listed whether or not the plant simulates them "
+                          "(plant.collisions, sim.collisions / --no-collisions)",
         },
         "sensing": to_dict(cfg.sensing),
     }
@@ -752,8 +797,36 @@ def run_experiment(cfg: PandaTrackingConfig, panda, out_arg, overwrite: bool, la
                     else (ablations[name], "") if path.startswith("ablations.") else (metrics[name], ""))
         lines.append(f"controller '{name}'{where} failed at t = {m['t_failed_s']:.4f} s: {m['error_type']}: "
                      f"{m['cause']}; recorded as {path} in result.json, the other controllers' results are kept")
+    lines += collision_warnings(collisions, cfg.sim.collisions)
     print_warnings(lines)
     return EXIT_PARTIAL if failed else 0
+
+
+#: poses of q_r (evenly spaced over the run) checked for contacts, besides home
+COLLISION_SAMPLES = 50
+
+
+def check_collisions(robot, plant: MujocoPlant, ref: JointReference) -> list[dict]:
+    """Contacts of the plant's nominal model (:func:`torch_hri.sim.contacts.contacts_at`) at home
+    (``where: "home"``) and at :data:`COLLISION_SAMPLES` poses of ``ref.q_r`` (``where: "task"``)."""
+    home = robot.q_home.to(torch.float64).numpy()[None]
+    T = ref.q_r.shape[0]
+    idx = torch.linspace(0, T - 1, min(COLLISION_SAMPLES, T)).round().long().unique()
+    spec = plant.spec
+    return (contacts_at(plant.nominal_model, spec, home, "home")
+            + contacts_at(plant.nominal_model, spec, ref.q_r[idx].to(torch.float64).numpy(), "task"))
+
+
+def collision_warnings(collisions: list[dict], simulated: bool) -> list[str]:
+    """One line per contact record: the bodies, where, penetration and force, and whether it is simulated."""
+    how = ("simulated: the controllers meet these contact forces (sim.collisions: false or --no-collisions "
+           "switches contacts off)") if simulated else "not simulated (sim.collisions: false)"
+    lines = []
+    for c in collisions:
+        where = "home" if c["where"] == "home" else f"{c['samples']} of the sampled task poses"
+        lines.append(f"contact between bodies '{c['bodies'][0]}' and '{c['bodies'][1]}' at {where}: penetration "
+                     f"{1e3 * c['max_penetration_m']:.3g} mm, normal force {c['max_force_N']:.3g} N; {how}")
+    return lines
 
 
 def _ran(metrics: dict, name: str) -> bool:

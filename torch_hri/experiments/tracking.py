@@ -31,6 +31,14 @@ agree to round-off). result.json has the per-controller keys of ``eval.panda_tra
 that fails is recorded as failed by name and the run exits with status 3 after writing the others'
 results (:mod:`torch_hri.experiments.arm_tracking`). The ``robot`` record also lists ``arm_joints``,
 ``held_joints`` (with ``held_modes``), ``continuous_joints`` and ``replaced_servos``.
+
+Without ``--config`` the circle is placed and sized from the model (``task.radius`` null:
+:mod:`torch_hri.tasks.placement`, recorded in result.json ``task.placement``), and the IK keeps q_r
+``task.limit_margin`` inside the joint limits (null: the larger ``ablf.bound_margin`` + 0.02 rad),
+clamping a joint there while the others follow the circle; a circle point out of reach is refused
+in one line naming it. result.json ``collisions`` lists the contacts between the arm's bodies at
+home and along the task (one warning line each); ``--no-collisions`` (``sim.collisions: false``)
+switches contacts off in the plant.
 """
 
 from __future__ import annotations
@@ -77,11 +85,16 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
                         "(the arm's last body)")
     parser.add_argument("--no-meshes", action="store_true", help="compile the robot file without its mesh geoms "
                         "(missing visual meshes are dropped with a warning anyway)")
+    parser.add_argument("--no-collisions", action="store_true", help="simulate no contacts between the arm's "
+                        "geoms (sim.collisions: false); result.json lists the contacts at home and along the task "
+                        "either way")
     args = parser.parse_args(argv)
     if args.config is None:
         cfg = with_plugins(apply_overrides(robot_agnostic_config(), args.overrides), args)
     else:
         cfg = config_from_args(PandaTrackingConfig, args)
+    if args.no_collisions:
+        cfg.sim.collisions = False
     cfg.validate()
     robot = SerialArm.from_file(resolve_asset(args.robot), tcp=args.tcp, no_meshes=args.no_meshes)
     if robot.xml is None:

@@ -7,7 +7,12 @@ Cartesian reference (c = home TCP, ω = 2π/period)::
 
 Joint references: q_r(t) = IK(x_d(t), R_home) by batched damped least squares with a null-space
 pull to the home posture, so q_r is a smooth function of t (the Panda's redundancy is resolved the
-same way at every sample). q̇_r, q̈_r are 4th-order central differences of IK solutions at t ± h,
+same way at every sample), within the joint limits shrunk by ``limit_margin`` (the IK's active set
+clamps a joint at that bound and the others follow the circle: :func:`torch_hri.robots.ik.dls_ik`).
+When a sample cannot be reached within those limits the reference is returned at once with
+``converged`` false (no finite differences): the caller refuses the task naming the first such point
+(``ik_task_error``). ``radius`` null: the tracking commands size the circle from the model first
+(:mod:`torch_hri.tasks.placement`). q̇_r, q̈_r are 4th-order central differences of IK solutions at t ± h,
 t ± 2h (h = 1 ms), then corrected so that the task-space part is exact: q̇_r += J⁺(ẋ_d − J q̇_r)
 and q̈_r += J⁺(ẍ_d − J̇ q̇_r − J q̈_r) (ẋ_d, ẍ_d with zero angular parts). Tests check J q̇_r = ẋ_d
 and J q̈_r + J̇ q̇_r = ẍ_d.
@@ -19,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Optional
 
 import torch
 
@@ -29,15 +35,21 @@ __all__ = ["CircleTaskConfig", "CircleTask", "JointReference", "paper_disturbanc
 
 @dataclasses.dataclass
 class CircleTaskConfig:
-    radius: float = 0.1  # m
+    # m; null: placed and sized from the model by the tracking commands (torch_hri.tasks.placement)
+    radius: Optional[float] = 0.1
     period: float = 5.0  # s
     fd_step: float = 1e-3  # s, step of the differences that give q̇_r, q̈_r
+    # rad the IK keeps q_r inside the joint limits (per joint at most a quarter of its range); null: derived by
+    # the tracking commands (the larger ablf.bound_margin + 0.02 rad); CircleTask alone reads null as 0
+    limit_margin: Optional[float] = None
 
 
 @dataclasses.dataclass
 class JointReference:
     """``t: (T,)``; ``q_r, qd_r, qdd_r: (T, n)``; Cartesian ``x_d, xd_d, xdd_d: (T, 3)``;
-    ``ik_residual: (T,)`` and ``converged`` (all samples solved)."""
+    ``ik_residual: (T,)`` and ``converged`` (all samples solved); ``ik_task_error: (T,)`` the IK's task
+    error alone (m + rad, no posture part; None when unknown). Not converged: q̇_r, q̈_r are zeros (the
+    finite differences are skipped)."""
 
     t: torch.Tensor
     q_r: torch.Tensor
@@ -48,6 +60,7 @@ class JointReference:
     xdd_d: torch.Tensor
     ik_residual: torch.Tensor
     converged: bool
+    ik_task_error: Optional[torch.Tensor] = None
 
 
 def paper_disturbance(t: torch.Tensor) -> torch.Tensor:
@@ -63,11 +76,29 @@ class CircleTask:
     def __init__(self, panda: Panda, cfg: CircleTaskConfig | None = None) -> None:
         self.panda = panda
         self.cfg = cfg or CircleTaskConfig()
+        if self.cfg.radius is None:
+            raise ValueError("task.radius: null (derived from the model) must be resolved before the task is built "
+                             "(torch_hri.tasks.placement.place_circle), or give a radius in m")
         if not (self.cfg.radius > 0 and self.cfg.period > 0 and self.cfg.fd_step > 0):
             raise ValueError(f"CircleTaskConfig: radius, period, fd_step must be > 0, got {self.cfg}")
+        m = self.cfg.limit_margin
+        if m is not None and not (math.isfinite(m) and m >= 0):
+            raise ValueError(f"task.limit_margin: must be a finite margin >= 0 rad (or null), got {m!r}")
         p, R = panda.fk(panda.q_home.to(torch.float64))
         self.centre = p
         self.rotation = R
+        self.q_min, self.q_max = self.ik_limits(panda, m or 0.0)
+
+    @staticmethod
+    def ik_limits(robot, margin: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """The range the IK keeps q_r in: [q_min + m_i, q_max − m_i] with m_i = min(margin, ¼ (q_max − q_min)_i)
+        (a narrow joint keeps half its range; a continuous joint, ±inf, is unbounded). Each (n,) float64."""
+        lo, hi = robot.q_min.to(torch.float64), robot.q_max.to(torch.float64)
+        if margin <= 0:
+            return lo, hi
+        width = hi - lo
+        m = torch.where(torch.isfinite(width), torch.clamp(0.25 * width, max=margin), torch.full_like(width, margin))
+        return lo + m, hi - m
 
     @property
     def omega(self) -> float:
@@ -94,7 +125,15 @@ class CircleTask:
     def _ik(self, t: torch.Tensor, q0: torch.Tensor | None):
         x, _, _ = self.cartesian(t)
         R = self.rotation.expand(t.shape + (3, 3)) if self.holds_orientation else None
-        return self.panda.ik(x, R, q0)
+        if not self.cfg.limit_margin:
+            return self.panda.ik(x, R, q0)
+        from ..robots.ik import dls_ik
+
+        # the IK of Panda.ik / SerialArm.ik (dls_ik, same defaults) in the margined range, the posture (home)
+        # moved inside it so that the null-space pull does not press a joint whose home is near a limit
+        home = self.panda.q_home.to(torch.float64)
+        posture = torch.minimum(torch.maximum(home, self.q_min), self.q_max)
+        return dls_ik(self.panda, x, R, q0, q_posture=posture, q_min=self.q_min, q_max=self.q_max)
 
     def joint_reference(self, t: torch.Tensor) -> JointReference:
         """Joint references at the times ``t: (T,)`` (float64)."""
@@ -104,10 +143,13 @@ class CircleTask:
         h = self.cfg.fd_step
         res = self._ik(t, None)
         q = res.q
+        x, xd, xdd = self.cartesian(t)
+        if not bool(res.converged.all()):  # refused by the caller: the differences would be of a wrong q_r
+            z = torch.zeros_like(q)
+            return JointReference(t, q, z, z.clone(), x, xd, xdd, res.residual, False, res.task_error)
         qs = {k: self._ik(t + k * h, q).q for k in (-2, -1, 1, 2)}
         qd = (qs[-2] - 8 * qs[-1] + 8 * qs[1] - qs[2]) / (12 * h)
         qdd = (-qs[-2] + 16 * qs[-1] - 30 * q + 16 * qs[1] - qs[2]) / (12 * h * h)
-        x, xd, xdd = self.cartesian(t)
         rows = 6 if self.holds_orientation else 3
         J = self.panda.jacobian6(q)[..., :rows, :]
         Jp = torch.linalg.pinv(J)
@@ -117,7 +159,7 @@ class CircleTask:
         Jd = self.panda.jacobian_dot(q, qd)[..., :rows, :]
         a = torch.cat([xdd, zero3], -1)[..., :rows]
         qdd = qdd + (Jp @ (a - (Jd @ qd[..., None])[..., 0] - (J @ qdd[..., None])[..., 0])[..., None])[..., 0]
-        return JointReference(t, q, qd, qdd, x, xd, xdd, res.residual, bool(res.converged.all()))
+        return JointReference(t, q, qd, qdd, x, xd, xdd, res.residual, True, res.task_error)
 
     def disturbance(self, t: torch.Tensor) -> torch.Tensor:
         """The external force on the TCP, f(t) = [sin t + 1, cos t + 0.5, 0] N (:func:`paper_disturbance`).
