@@ -529,9 +529,9 @@ def cases_numerics(tmp: Path):
 
 def cases_results(tmp: Path):
     """Results that say what they are: reliable flags, warnings on the console and in report.md."""
-    def run(args):  # the whole stderr: the warning lines are what these cases look at
+    def run(args, env=None):  # the whole stderr: the warning lines are what these cases look at
         r = subprocess.run([sys.executable, "-m", "torch_hri.experiments.cli", *args], cwd=tmp, capture_output=True,
-                           text=True, timeout=900, env={**os.environ, "PYTHONPATH": str(ROOT)})
+                           text=True, timeout=900, env={**os.environ, "PYTHONPATH": str(ROOT), **(env or {})})
         return r.returncode, [l for l in r.stderr.splitlines() if l.strip()]
 
     def load(path):
@@ -554,6 +554,17 @@ def cases_results(tmp: Path):
            "minimum, nothing written", (err[-1] if err else "")[:130],
            rc == 1 and len(err) == 1 and "phases.collect" in err[0] and "at least 2" in err[0]
            and not (tmp / "one").exists())
+    for argv, key, what in ((["--viewer"], "xvfb-run", "`demo --viewer` without a display (DISPLAY unset)"),
+                            (["--set", "human.scripted=false"], "human.scripted",
+                             "`demo --set human.scripted=false` in batch mode (nobody would push)"),
+                            (["--record", "s.json"], "--record", "`demo --record s.json` without `--viewer`"),
+                            (["--replay", "configs/hri_demo.yaml"], "--replay",
+                             "`demo --replay` of a YAML file instead of a session record"),
+                            (["--engine", "fast"], "--engine", "`demo --engine fast`")):
+        rc, err = run(["demo", "--out", "live"] + argv, env={"DISPLAY": ""})
+        yield (what, "one-line error naming the flag or key, nothing written", (err[-1] if err else "")[:130],
+               rc in (1, 2) and len([l for l in err if not l.startswith("usage")]) >= 1 and key in " ".join(err)
+               and not (tmp / "live").exists())
     rc, err = run(["demo", "--out", "short", "--config", "configs/hri_demo_ideal.yaml", "--set", "phases.collect=0.6", "--set", "phases.segment=0.3",
                    "--set", "phases.learn=0", "--set", "phases.apply=0", "--set", "output.progress=false",
                    "--set", "output.plots=false", "--set", "output.tensorboard=false"])
