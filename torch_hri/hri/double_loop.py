@@ -217,6 +217,14 @@ class DoubleLoop:
             self.force_estimate.reset()
         force_error = ForceErrorStats()  # the raw measured force against F_true over the collect phase
         corrected_error = ForceErrorStats()  # ... and after the calibration's correction, what the loop uses
+        err_raw: list = []
+        err_corr: list = []
+
+        def flush_errors() -> None:
+            for stats, buf in ((force_error, err_raw), (corrected_error, err_corr)):
+                if buf:
+                    stats.add(torch.cat(buf))
+                    buf.clear()
         s = scen.new_segment(0, sch.collect_segments) if replay is None else replay.start(self)
         eng.start(st.q.clone())  # after the replay's law is set: an engine takes the law the loop holds
         episodes = EpisodeRecorder()
@@ -292,10 +300,12 @@ class DoubleLoop:
                     explore = scen.exploration(k_outer) if phase == 0 else no_explore
                 s_k, human = live.human(k, s)
                 out = eng.step(k, st.q, st.qd, s_k, explore, human)
-                if phase == 0:
-                    force_error.add(out.F_raw - out.F_true)
+                if phase == 0:  # pooled in blocks: one add per 1000 samples instead of five small ops a step
+                    err_raw.append(out.F_raw - out.F_true)
                     if self.force_bias is not None:
-                        corrected_error.add(out.F - out.F_true)
+                        err_corr.append(out.F - out.F_true)
+                    if len(err_raw) >= 1000:
+                        flush_errors()
                 if outer_sample:  # outer sample: y_k and the u_k held for h
                     y, u = out.y, out.u
                     for name, v in (("u", u[0]), ("y", y[0]), ("s", s_k[0].clone()), ("phase", phase),
@@ -305,12 +315,13 @@ class DoubleLoop:
                         episodes.add(u[0][:, None], y[0])
                     k_outer += 1
                 q_r = out.q_r
-                if bool(((q_r <= lo) | (q_r >= hi)).any()):
-                    j = int(((q_r <= lo) | (q_r >= hi)).nonzero()[0, 1])
-                    raise RuntimeError(f"t = {k * dt:.3f} s: the joint reference q_r of joint {j + 1} left the joint "
-                                       f"limits shrunk by inner.bound_margin, so the eq. 39 barrier is empty; "
-                                       f"reduce outer.s1_scale / outer.s2_scale or the forces")
-                if not bool(out.inside.all()):
+                outside = (q_r <= lo) | (q_r >= hi)
+                if bool(outside.any() | ~out.inside.all()):  # one sync a step for both checks
+                    if bool(outside.any()):
+                        j = int(outside.nonzero()[0, 1])
+                        raise RuntimeError(f"t = {k * dt:.3f} s: the joint reference q_r of joint {j + 1} left the "
+                                           f"joint limits shrunk by inner.bound_margin, so the eq. 39 barrier is "
+                                           f"empty; reduce outer.s1_scale / outer.s2_scale or the forces")
                     raise RuntimeError(f"t = {k * dt:.3f} s: the tracking error left the ABLF barrier "
                                        f"(margin {float(out.margin.min()):.3g} rad); the law is undefined there")
                 if k % cfg.output.log_every == 0:
@@ -345,6 +356,7 @@ class DoubleLoop:
                 if live.stop_requested():
                     stopped = k < k_end
                     break
+        flush_errors()
         if bar is not None:
             bar.close()
         if solver is not None:
