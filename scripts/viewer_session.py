@@ -84,7 +84,10 @@ live_result = hri_demo.build_result(res, cfg, wall)
 atomic_write_json(live_result, out / "live" / "result.json")
 base = DoubleLoop(cfg)
 select_engine(base, args.engine, quiet=True)
-base_res = base.run(live=RecordReplay(LiveRecord(to_dict(cfg), args.engine, res.timing["steps"]), True))
+# the same switch and cycles as the session, so "what the pushes added" holds the law change out
+base_res = base.run(live=RecordReplay(LiveRecord(to_dict(cfg), args.engine, res.timing["steps"], {},
+                                                 list(session.record.cycle_starts),
+                                                 list(session.record.switch_steps)), True))
 rc = hri_demo.main(["--out", str(out / "replay"), "--overwrite", "--replay", str(out / "record.json")])
 replay_result = json.loads((out / "replay" / "result.json").read_text())
 
@@ -101,7 +104,8 @@ summary = {"steps": res.timing["steps"], "wall_s": wall, "engine": engine, "repl
            "F_meas_push_max_N": dF_meas[held].abs().amax(0).tolist(),
            "F_meas_vs_true_push_max_dev_N": float((dF_meas - dF_true)[held].abs().max()),
            "x_push_max_m": float((res.logs["x"] - base_res.logs["x"])[held].abs().max()),
-           "replay_equal": {k: live_result.get(k) == replay_result.get(k) for k in keys},
+           "replay_equal": {k: live_result.get(k) is not None and live_result.get(k) == replay_result.get(k)
+                            for k in keys},
            "replay_summary_equal": {k: live_result["summary"][k] == replay_result["summary"][k]
                                     for k in ("bounds_held", "min_margin_rad", "joint_limit_violations")},
            "impedance_live": live_result.get("impedance"), "impedance_replay": replay_result.get("impedance"),

@@ -117,17 +117,16 @@ class ScenarioModule(nn.Module):
                   human: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
         """(F_true, F_meas): (1, 3) at task coordinates x, ẋ, ẍ (1, 3), exosystem s (1, 3, 2) and
         standard-normal noise (1, 3) (the formulas of the module docstring). ``human`` (()): a factor on the
-        human's true and measured force (0: nobody holds the TCP); None: 1."""
+        human's force (0: nobody holds the TCP; the sensor's noise stays); None: 1."""
         x_e = self.G2 * s[..., 1]
         F_env = -(self.C_e * xd + self.G_e * (x - x_e)) - self.M_e * xdd
         x_d = self.G1 * s[..., 0]
         xd_d = self.G1 * self.F1 * s[..., 0]
         F_h = self.stiffness * (x_d - x) + self.damping * (xd_d - xd)
         F_h = F_h.clamp(-self.max_force, self.max_force)
-        F_h_meas = F_h + self.noise_std * noise
-        if human is not None:
-            F_h, F_h_meas = human * F_h, human * F_h_meas
-        return F_env + F_h, F_env + F_h_meas
+        if human is not None:  # the person's part scales; the sensor's noise is there regardless
+            F_h = human * F_h
+        return F_env + F_h, F_env + (F_h + self.noise_std * noise)
 
     def forward(self, t: Tensor, p: Tensor, v: Tensor) -> Tuple[Tensor, Tensor]:
         """(F_true, F_meas): (1, 3) each at time t () and world TCP position / velocity p, v (1, 3)."""

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from ..inner.baselines import GravityCompensated, NominalFeedforward
@@ -11,7 +13,7 @@ from ..outer.bellman import greedy_gain
 from .admittance import AdmittanceModel, OPFBAdmittance
 from .config import HRIDemoConfig, resolved_gamma
 
-__all__ = ["build_admittance", "build_inner"]
+__all__ = ["build_admittance", "build_inner", "inner_gains", "inner_continuous_bound"]
 
 
 def build_admittance(cfg: HRIDemoConfig, batch: int = 1, dtype=torch.float64) -> OPFBAdmittance:
@@ -26,9 +28,32 @@ def build_admittance(cfg: HRIDemoConfig, batch: int = 1, dtype=torch.float64) ->
     return OPFBAdmittance(L0, o.N, adm, batch=batch, dtype=dtype)
 
 
+def inner_continuous_bound(cfg: HRIDemoConfig, panda) -> float | None:
+    """The constant barrier bound [rad] of ``panda``'s continuous joints (hinges without limits, ±inf):
+    ``inner.continuous_bound``, or where null :func:`torch_hri.inner.defaults.derive_continuous_bound`
+    (as ``torch-hri tracking`` derives ``ablf.continuous_bound``); None for an arm whose joints are all limited.
+
+    Raises:
+        ValueError: an ``inner.continuous_bound`` that is not a finite number > 0 (naming the key).
+    """
+    cb = cfg.inner.continuous_bound
+    if cb is not None and (isinstance(cb, bool) or not isinstance(cb, (int, float)) or not math.isfinite(cb)
+                           or not cb > 0):
+        raise ValueError(f"inner.continuous_bound: must be a finite bound > 0 rad (or null: derived), got {cb!r}")
+    continuous = ~(torch.isfinite(panda.q_min) & torch.isfinite(panda.q_max))
+    if not bool(continuous.any()):
+        return None
+    if cb is None:
+        from ..inner.defaults import derive_continuous_bound
+
+        cb = derive_continuous_bound(panda, cfg.inner.bound_margin)
+    return float(cb)
+
+
 def inner_gains(cfg: HRIDemoConfig, panda, dt: float = 1e-3) -> tuple[list[float], list[float]]:
     """(k_i, K2) of ``cfg.inner`` for ``panda``'s n joints: the configured lists, or where null the
-    model-derived defaults of :func:`torch_hri.inner.defaults.derive_gains` (any arm).
+    model-derived defaults of :func:`torch_hri.inner.defaults.derive_gains` (any arm; on a continuous
+    joint with the barrier's constant bound :func:`inner_continuous_bound`).
 
     Raises:
         ValueError: a configured list without n values (naming the key).
@@ -41,7 +66,8 @@ def inner_gains(cfg: HRIDemoConfig, panda, dt: float = 1e-3) -> tuple[list[float
         if v is None:
             from ..inner.defaults import derive_gains
 
-            g = derive_gains(panda, dt, bound_margin=ic.bound_margin)
+            g = derive_gains(panda, dt, bound_margin=ic.bound_margin,
+                             continuous_bound=inner_continuous_bound(cfg, panda))
             v = (g.k_i if key == "k_i" else g.K2).tolist()
         elif len(v) != n:
             raise ValueError(f"inner.{key}: expected {n} values (one per joint of the robot), got {len(v)}")
@@ -53,12 +79,15 @@ def build_inner(cfg: HRIDemoConfig, panda, validate: bool = False, dt: float = 1
     """(controller, ablf, compensator, barrier): ABLF + per-joint RBF (eq. 46) with Ĝ(q), eq. 39 bounds.
 
     The bounds are time-varying, k_a = q_r − (q_min + margin), k_b = (q_max − margin) − q_r, so
-    q − q_r inside the barrier is the same as q inside the joint limits shrunk by the margin.
-    ``panda``: the robot model (Panda or any SerialArm, n joints); gains from :func:`inner_gains`.
+    q − q_r inside the barrier is the same as q inside the joint limits shrunk by the margin. A continuous
+    joint (±inf limits) keeps the constant bounds k_a = k_b = :func:`inner_continuous_bound` around q_r
+    (its ``barrier.lower`` / ``upper`` stay ∓inf, so the double loop's q_r-inside-the-limits check never
+    fires on it). ``panda``: the robot model (Panda or any SerialArm, n joints); gains from :func:`inner_gains`.
     """
     ic = cfg.inner
     n = panda.n_dof
-    barrier = AsymmetricBarrier.from_joint_limits(panda.q_min, panda.q_max, ic.bound_margin)
+    barrier = AsymmetricBarrier.from_joint_limits(panda.q_min, panda.q_max, ic.bound_margin,
+                                                  continuous_bound=inner_continuous_bound(cfg, panda))
     s = torch.tensor(ic.nn_scale, dtype=torch.float64)
     z = torch.zeros(n, dtype=torch.float64)
     offset = torch.stack([panda.q_home.to(torch.float64), z, z, z], -1)

@@ -155,6 +155,9 @@ class InnerLoopConfig:
     # admittance–contact loop oscillates); ours: stiffer on the heavy proximal joints
     K2: Optional[list[float]] = dataclasses.field(default_factory=lambda: [100.0, 100.0, 100.0, 100.0, 60.0, 60.0, 60.0])
     bound_margin: float = 0.05  # rad between the eq. 39 bounds and the joint limits
+    # a continuous joint (a hinge without a range) has no limits for eq. 39: its barrier keeps the constant bound
+    # -continuous_bound < z1 < continuous_bound around the reference (null: derived, torch_hri.inner.defaults)
+    continuous_bound: Optional[float] = None  # rad, finite > 0; unused on an arm whose joints are all limited
     pinv: str = "damped"  # damped ((z2ᵀ)⁺ = z2/(‖z2‖² + ε²)), exact or substitute
     eps: float = 1e-3  # ε of the damped (z2ᵀ)⁺
     nn_variance: float = 1.5  # Sec. 5

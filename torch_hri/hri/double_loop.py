@@ -117,6 +117,7 @@ class DoubleLoop:
         self.controller, self.ablf, self.compensator, self.barrier = build_inner(cfg, self.panda, dt=self.dt)
         self.saturation = TorqueSaturation(self.panda.torque_limit, self.panda.n_dof)
         self.admittance = build_admittance(cfg)
+        self._behaviour_L = self.admittance.L.clone()  # the collect phase's law, greedy for P̄0
         self.sensor, self.command, self.command_limits = command_path(cfg.sensing, plant, self.panda.n_dof)
         # sensing.force_source = joint_torque_estimate: the robot's own TCP force estimate (else None)
         self.force_estimate = build_force_estimate(cfg.sensing, self.panda, plant)
@@ -225,6 +226,10 @@ class DoubleLoop:
                 if buf:
                     stats.add(torch.cat(buf))
                     buf.clear()
+        if replay is None and max_steps is None:
+            # a run starts from the behaviour law with nothing learned (a second run on this loop too)
+            self.learned = None
+            self.admittance.set_law(self._behaviour_L)
         s = scen.new_segment(0, sch.collect_segments) if replay is None else replay.start(self)
         eng.start(st.q.clone())  # after the replay's law is set: an engine takes the law the loop holds
         episodes = EpisodeRecorder()
@@ -246,7 +251,15 @@ class DoubleLoop:
             if on_learned is not None:
                 on_learned(ll)
             live.on_learned(ll)
-        behaviour_L = self.admittance.L.clone()  # a new live cycle starts from it
+
+        solve_error: list = []  # an exception of the background solve, raised on this thread
+
+        def solve_in_background(episodes: EpisodeRecorder) -> None:
+            try:
+                self._learn(episodes, writer, learned)
+            except BaseException as e:  # noqa: BLE001 (re-raised in the loop's thread)
+                solve_error.append(e)
+        behaviour_L = self._behaviour_L  # a new live cycle starts from it
         solver: Optional[threading.Thread] = None
         switched, stopped = False, False
 
@@ -261,13 +274,15 @@ class DoubleLoop:
                 if kc == sch.n_collect and replay is None:  # end of collection: learn (phase 2) on the recorded episodes
                     episodes.end_episode()
                     if live.background_solve:  # the loop goes on (with the behaviour law) while it solves
-                        solver = threading.Thread(target=self._learn, args=(episodes, writer, learned),
-                                                  daemon=True, name="opfb-solve")
+                        solver = threading.Thread(target=solve_in_background, args=(episodes,), daemon=True,
+                                                  name="opfb-solve")
                         solver.start()
                     else:
                         t_solve = self._learn(episodes, writer, learned)
                         t_step += t_solve
                 if replay is None and not switched and kc >= sch.n_collect + sch.n_learn:
+                    if solve_error:  # the background solve failed: the same error as a foreground one
+                        raise solve_error[0]
                     solved = self.learned is not None and (solver is None or not solver.is_alive())
                     if live.may_switch(k, kc == sch.n_collect + sch.n_learn, solved):
                         # an axis whose solve did not converge keeps the behaviour law (reported, not hidden)
@@ -341,7 +356,8 @@ class DoubleLoop:
                     trace.setdefault("q", []).append(st.q[0].clone())
                     trace.setdefault("tau", []).append(out.tau_applied[0].clone())
                 qd_true = st.qd
-                st = plant.step(out.tau_applied, out.F_true, tcp_rotation=out.R_tcp)
+                with live.physics_lock():
+                    st = plant.step(out.tau_applied, out.F_true, tcp_rotation=out.R_tcp)
                 eng.after_plant(out.tau_applied)
                 if self.command is not None:
                     for name, v in (("tau_cmd", out.tau_sent), ("qd", qd_true), ("rate_clipped", out.rate_clipped),
@@ -361,6 +377,8 @@ class DoubleLoop:
             bar.close()
         if solver is not None:
             solver.join()  # a session that ends while it solves keeps what it learned
+        if solve_error:
+            raise solve_error[0]
         n_steps = k
         eng.finish()
         if trace is not None:
@@ -368,7 +386,7 @@ class DoubleLoop:
         if self.learned is None and replay is None and max_steps is None and not stopped:
             # no learn/apply phase configured: learn on what was collected
             episodes.end_episode()
-            t_solve = self._learn(episodes, writer, on_learned)
+            t_solve = self._learn(episodes, writer, learned)
         wall = time.perf_counter() - t_start
         L = {k: torch.stack(v) for k, v in logs.items()}
         L.update({f"{k}_outer": (torch.stack(v) if k != "phase" else torch.tensor(v)) for k, v in outer.items()})

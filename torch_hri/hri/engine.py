@@ -250,8 +250,11 @@ class CompiledEngine:
         """At t = 0: compile on the first call (outside the timed loop), then every state of the module reset and the loop's current law loaded."""
         if self.compiled and self.compile_s == 0.0:  # compile now (the first call), outside the timed loop
             t0 = time.perf_counter()
+            gen = self.loop.scenario.generator
+            g_state = gen.get_state()  # the warm-up call draws the human's noise: the run must not lose that draw
             with torch.no_grad():
                 self._call(0, q0, torch.zeros_like(q0), torch.zeros(1, 3, 2, dtype=torch.float64), None)
+            gen.set_state(g_state)
             self.compile_s = time.perf_counter() - t0
         self.module.reset()
         self.module.set_law(self.loop.admittance.L)
@@ -329,7 +332,14 @@ def select_engine(loop: "DoubleLoop", name: str, quiet: bool = False) -> dict:
            "check": None}
     if isinstance(loop.engine, CompiledEngine):
         eng = loop.engine
-        check = loop.engine_check()
+        try:
+            check = loop.engine_check()
+        except Exception as e:  # noqa: BLE001 (no C++ toolchain, a compiler error: the run goes on eager)
+            loop.use_engine("eager")
+            why = f"the compile failed ({type(e).__name__}: {str(e).splitlines()[0][:160] if str(e) else ''}); the run is eager"
+            say(f"engine: {why}")
+            rec.update(used="eager", note=why)
+            return rec
         rec.update(compile_s=eng.compile_s, cache_dir=str(eng.cache), check=check)
         verdict = "ok" if check["ok"] else "FAILED"
         say(f"engine: compiled in {eng.compile_s:.1f} s; against eager over the first {check['steps']} steps: max |Δq| "

@@ -24,6 +24,7 @@ foreground, the switches at the recorded steps, so a deterministic engine gives 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -37,6 +38,8 @@ from ..io import atomic_write_json
 __all__ = ["LiveHooks", "LiveRecord", "RecordReplay", "RECORD_FORMAT", "load_record"]
 
 RECORD_FORMAT = "torch_hri.live/1"
+#: a record holds one row per held step (~40 bytes): an hour at 1 kHz is ~150 MB; anything larger is refused
+MAX_RECORD_BYTES = 256 * 2**20
 
 
 class LiveHooks:
@@ -54,8 +57,15 @@ class LiveHooks:
         return s, 1.0
 
     def may_switch(self, k: int, due: bool, solved: bool) -> bool:
-        """Whether the learned law takes over at step k: ``due`` (the learn phase is over) and ``solved``."""
-        return due and solved
+        """Whether the learned law takes over at step k, asked at every step from the end of the learn phase on
+        until it does: ``due`` (this is the learn phase's last step) and ``solved`` (the solve has finished). A
+        live session switches as soon as the solve is done, however late (the batch demo solves in the foreground,
+        so it is done when due)."""
+        return solved
+
+    def physics_lock(self):
+        """A context manager held around MuJoCo's step (a viewer's lock: its render thread reads the same data)."""
+        return contextlib.nullcontext()
 
     def on_switch(self, k: int) -> None:
         """The learned law took over at step k."""
@@ -90,10 +100,13 @@ class LiveRecord:
     anchors: dict = dataclasses.field(default_factory=dict)
     cycle_starts: list = dataclasses.field(default_factory=list)
     switch_steps: list = dataclasses.field(default_factory=list)
+    completed: bool = True
 
     def save(self, path: str | Path) -> None:
-        """Write the record as JSON (atomically)."""
+        """Write the record as JSON (atomically). ``completed`` false: the session ended on an error (the record
+        replays up to it)."""
         atomic_write_json({"format": RECORD_FORMAT, "config": self.config, "engine": self.engine, "steps": self.steps,
+                           "completed": bool(self.completed),
                            "cycle_starts": self.cycle_starts, "switch_steps": self.switch_steps,
                            "anchors": [[int(k)] + [float(v) for v in a] for k, a in sorted(self.anchors.items())]},
                           Path(path))
@@ -109,9 +122,11 @@ def load_record(path: str | Path) -> LiveRecord:
     p = Path(path)
     if not p.is_file():
         raise _bad(path, "is not a file")
+    if p.stat().st_size > MAX_RECORD_BYTES:
+        raise _bad(path, f"is larger than {MAX_RECORD_BYTES // 2**20} MiB; a session record is far smaller")
     try:
         data = json.loads(p.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as e:
         raise _bad(path, f"is not a JSON session record ({type(e).__name__})") from None
     if not isinstance(data, dict) or data.get("format") != RECORD_FORMAT:
         raise _bad(path, f"is not a session record: expected format '{RECORD_FORMAT}'")
@@ -134,8 +149,11 @@ def load_record(path: str | Path) -> LiveRecord:
         if not ok or row[0] in anchors:
             raise _bad(path, f"key 'anchors': expected distinct rows [step, x, y, z] with finite numbers, got {row!r:.80}")
         anchors[row[0]] = [float(v) for v in row[1:]]
+    completed = data.get("completed", True)
+    if not isinstance(completed, bool):
+        raise _bad(path, "key 'completed': expected true or false")
     return LiveRecord(data["config"], data["engine"], steps, anchors, list(data["cycle_starts"]),
-                      list(data["switch_steps"]))
+                      list(data["switch_steps"]), completed)
 
 
 class Recorder(LiveHooks):
@@ -183,6 +201,8 @@ class RecordReplay(LiveHooks):
         self._restarts = set(record.cycle_starts)
         self._last = record.steps - 1
         self._stop = False
+        self.switched: list = []  # what the replay did, to compare with the record (check())
+        self.restarted: list = []
 
     def start(self, loop, p_home: torch.Tensor) -> None:
         """Before the first step: the loop's G1 (the anchor is x_d = G1 s1)."""
@@ -206,6 +226,26 @@ class RecordReplay(LiveHooks):
     def restart_requested(self, k: int) -> bool:
         """At the recorded cycle starts."""
         return k in self._restarts
+
+    def on_switch(self, k: int) -> None:
+        """Keep the step (:meth:`check`)."""
+        self.switched.append(k)
+
+    def on_restart(self, k: int) -> None:
+        """Keep the step (:meth:`check`)."""
+        self.restarted.append(k)
+
+    def check(self, steps: int) -> None:
+        """After the run: the replay switched and restarted at the recorded steps and ran as many; else a one-line
+        RuntimeError (a record whose steps the schedule cannot honour, e.g. a switch before the learn phase's end
+        or a cycle start off an episode boundary)."""
+        for what, done, want in (("switch_steps", self.switched, self.record.switch_steps),
+                                 ("cycle_starts", self.restarted, self.record.cycle_starts)):
+            if done != want:
+                raise RuntimeError(f"replay: the record's {what} {want[:6]} could not be followed (the replay did "
+                                   f"{done[:6]}); the record does not fit its config's schedule")
+        if steps != self.record.steps:
+            raise RuntimeError(f"replay: the record has {self.record.steps} steps, the replay ran {steps}")
 
     def after_step(self, k: int, phase: int, out) -> None:
         """Stop after the record's last step."""

@@ -91,14 +91,14 @@ class DemoScenario:
 
     def forces(self, x: torch.Tensor, xd: torch.Tensor, xdd: torch.Tensor, s: torch.Tensor, human: float = 1.0):
         """(true, measured) TCP force (B, 3) from the environments and the human at relative TCP state. ``human``
-        scales the human's part (its true and measured force): 1 a person holding the TCP, 0 nobody (the live
-        viewer's mouse, :mod:`torch_hri.hri.live`); the noise is drawn either way, so the stream stays aligned."""
+        scales the human's force: 1 a person holding the TCP, 0 nobody (the live viewer's mouse,
+        :mod:`torch_hri.hri.live`); the sensor's noise is drawn and added either way."""
         o = self.cfg.outer
         x_e = o.G2 * s[..., 1]
         F_env = sum(env.force(x - x_e, xd, xdd) for env in self.environment)
         x_d = o.G1 * s[..., 0]
         xd_d = o.G1 * o.F1 * s[..., 0]
         F_h, F_h_meas = self.human.force(x, xd, x_d, xd_d)
-        if human != 1.0:
-            F_h, F_h_meas = human * F_h, human * F_h_meas
+        if human != 1.0:  # the person's part scales; the wrist sensor's noise (F_h_meas − F_h) is there regardless
+            F_h, F_h_meas = human * F_h, human * F_h + (F_h_meas - F_h)
         return F_env + F_h, F_env + F_h_meas

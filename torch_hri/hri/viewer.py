@@ -17,8 +17,9 @@ and sensors, paced to real time, with
 - **an overlay**: the phase and time, the learned damping and stiffness per axis beside the optimum, the smallest
   barrier margin so far, the interaction force, and a message when the collected data cannot support the
   estimate (an axis whose solve did not converge or whose law is not reliable keeps the behaviour law);
-- **pacing**: the loop sleeps to real time at each frame (60 Hz); :meth:`ViewerSession.pacing` counts the steps
-  that finished late, the frames later than a frame period and the slips (a lag over
+- **pacing**: the loop sleeps to real time every frame period (1/60 s) of simulated time and draws a frame every
+  1/60 s of wall time; :meth:`ViewerSession.pacing` counts the steps that finished late, the pacing points later
+  than a frame period and the slips (a lag over
   :data:`SLIP_S` dropped rather than caught up, e.g. while the solve holds the interpreter).
 
 Headless (CI, the tests): under ``xvfb-run`` with Mesa's software GL.
@@ -66,7 +67,7 @@ class ViewerSession(Recorder):
         record: where the session's anchors, switch steps and cycles go.
         scripted: the scripted human acts too (``human.scripted``).
         realtime: pace the loop to real time (False: as fast as it goes; tests).
-        frame_hz: viewer frames (sync, overlay, pacing, perturbation read) per simulated second.
+        frame_hz: frames (sync, overlay, perturbation read) per wall-clock second, and pacing points per simulated one.
         driver: ``driver(session, k)`` called at every frame before the perturbation is read (tests drive the
             perturbation through :attr:`handle`'s ``perturb`` with it).
         launch: the viewer's launcher (``mujoco.viewer.launch_passive``; tests may pass another).
@@ -92,7 +93,7 @@ class ViewerSession(Recorder):
         self.message = ""
         self.learned_imp = None
         self.min_margin = float("inf")
-        self.late_steps = self.late_frames = self.slips = self.frames = 0
+        self.late_steps = self.late_frames = self.slips = self.frames = self.checks = 0
         self.max_lag_s = 0.0
         self.load_start = os.getloadavg() if hasattr(os, "getloadavg") else None
         o = loop.cfg.outer
@@ -117,7 +118,7 @@ class ViewerSession(Recorder):
     def start(self, loop, p_home: torch.Tensor) -> None:
         """Before the first step: the real-time clock starts."""
         super().start(loop, p_home)
-        self.t0 = time.perf_counter()
+        self.t0 = self._last_frame = time.perf_counter()
         self.k_clock = 0  # the step whose end the clock's origin t0 stands for (moved by a slip)
 
     def restart_requested(self, k: int) -> bool:
@@ -154,24 +155,31 @@ class ViewerSession(Recorder):
         return self._quit or not self.handle.is_running()
 
     def after_step(self, k: int, phase: int, out) -> None:
-        """Record the step; at each frame: drive (tests), read the perturbation, draw the overlay, sync, pace to real time."""
+        """Record the step; every frame period of simulated time, pace to real time; every frame period of wall time,
+        a frame: drive (tests), read the perturbation, draw the overlay, sync. Frames follow the wall clock, so a
+        slow renderer (software GL) costs frames, not simulated time."""
         super().after_step(k, phase, out)
         self.min_margin = min(self.min_margin, float(out.margin.min()))
         dt = self.loop.dt
-        lag = (time.perf_counter() - self.t0) - (k + 1 - self.k_clock) * dt
+        now = time.perf_counter()
+        lag = (now - self.t0) - (k + 1 - self.k_clock) * dt
         if lag > 1e-3:
             self.late_steps += 1
         self.max_lag_s = max(self.max_lag_s, lag)
+        period = self.frame_every * dt
+        if now - self._last_frame >= period:
+            self._last_frame = now
+            self.frames += 1
+            if self.driver is not None:
+                self.driver(self, k)
+            self._read_perturbation(out)
+            self.handle.set_texts(self._overlay(k, phase, out))
+            self.handle.sync()
         if (k + 1) % self.frame_every:
             return
-        self.frames += 1
-        if lag > self.frame_every * dt:
+        self.checks += 1
+        if lag > period:
             self.late_frames += 1
-        if self.driver is not None:
-            self.driver(self, k)
-        self._read_perturbation(out)
-        self.handle.set_texts(self._overlay(k, phase, out))
-        self.handle.sync()
         if self.realtime:
             lag = (time.perf_counter() - self.t0) - (k + 1 - self.k_clock) * dt
             if lag < 0:
@@ -179,6 +187,10 @@ class ViewerSession(Recorder):
             elif lag > SLIP_S:  # far behind (a stall): start the clock again here rather than rush to catch up
                 self.slips += 1
                 self.t0, self.k_clock = time.perf_counter(), k + 1
+
+    def physics_lock(self):
+        """The viewer's lock around MuJoCo's step: its render thread reads the same MjData."""
+        return self.handle.lock()
 
     # ------------------------------------------------------------------ the person and the screen
     def _read_perturbation(self, out) -> None:
@@ -229,11 +241,12 @@ class ViewerSession(Recorder):
         return Path(path)
 
     def pacing(self) -> dict:
-        """How the loop kept to real time: ``frames``, ``late_frames`` (the loop more than a frame behind real time
-        at a frame), ``late_steps`` (steps that ended more than 1 ms after their real-time instant), ``slips``,
-        ``max_lag_s``, ``realtime`` and the machine's 1-minute load at the start and the end."""
+        """How the loop kept to real time: ``frames`` drawn, ``checks`` (pacing points, one per frame period of
+        simulated time), ``late_frames`` (checks at which the loop was more than a frame period behind real time),
+        ``late_steps`` (steps that ended more than 1 ms after their real-time instant), ``slips``, ``max_lag_s``,
+        ``realtime`` and the machine's 1-minute load at the start and the end."""
         load_end = os.getloadavg() if hasattr(os, "getloadavg") else None
-        return {"realtime": self.realtime, "frames": self.frames, "late_frames": self.late_frames,
+        return {"realtime": self.realtime, "frames": self.frames, "checks": self.checks, "late_frames": self.late_frames,
                 "late_steps": self.late_steps, "steps": self.record.steps, "slips": self.slips,
                 "max_lag_s": self.max_lag_s, "frame_period_s": self.frame_every * self.loop.dt,
                 "load_1min": [self.load_start[0] if self.load_start else None, load_end[0] if load_end else None]}
