@@ -29,7 +29,7 @@ import torch
 import yaml
 
 from torch_hri.cli import EXIT_PARTIAL, experiment_parser, print_warnings
-from torch_hri.config import apply_overrides, config_from_args, load_config, to_dict
+from torch_hri.config import config_from_args, to_dict
 from torch_hri.hri.admittance import AXES, impedance_from_gain
 from torch_hri.hri.double_loop import DoubleLoop, DoubleLoopResult, HRIDemoConfig, save_checkpoint
 from torch_hri.hri.engine import ENGINES, default_engine, select_engine
@@ -41,7 +41,7 @@ from torch_hri.experiments.render import (  # noqa: F401  (GL_BACKENDS, read_vid
     FORCE_SCALE, GL_BACKENDS, frame_indices, gif_from_video, read_video_info, render_replay)
 from torch_hri.runs import prepare_run_dir, provenance
 from torch_hri.io import atomic_write_json, atomic_write_text
-from torch_hri.resources import resolve_config
+from torch_hri.resources import asset_path, config_path, resolve_asset, resolve_config, shipped_configs
 from torch_hri.sim.force_estimate import FORCE_SENSOR_DEFINITIONS
 from torch_hri.sim.sensing import COMMAND_METRIC_DEFINITIONS
 from torch_hri.experiments.plotting import pyplot, save_figure
@@ -119,9 +119,10 @@ def bound_fraction_summary(logs: dict) -> dict:
             "t_s": float(logs["t"][s]), "per_joint_max": a.amax(0).tolist()}
 
 
-def build_result(res: DoubleLoopResult, cfg: HRIDemoConfig, wall_s: float) -> dict:
+def build_result(res: DoubleLoopResult, cfg: HRIDemoConfig, wall_s: float, robot: dict | None = None) -> dict:
     """The result.json payload of a run: summary, per-phase metrics, the learned vs model-based gain
-    and impedance per axis (``K_rel_err``, ``impedance_rel_err``), OPFB solver numbers, timing, config.
+    and impedance per axis (``K_rel_err``, ``impedance_rel_err``), OPFB solver numbers, timing, config;
+    with ``--robot`` the ``robot`` record of :func:`robot_record` (``robot``; none for the default Panda).
 
     The honest flags per axis (the phase-2 assessment, :func:`torch_hri.outer.diagnostics.assess_result`):
     ``opfb.converged`` (the solver's own rule met, finite gain), ``opfb.reliable`` (converged and no check
@@ -217,8 +218,80 @@ def build_result(res: DoubleLoopResult, cfg: HRIDemoConfig, wall_s: float) -> di
                             "max_applied_torque_rate": "per joint max over samples of |tau_k - tau_(k-1)| / dt of "
                                                        "the torque applied to the plant, after the command path (N m/s)"},
     }
+    if robot is not None:
+        out["robot"] = robot
+        out["definitions"]["robot"] = ROBOT_DEFINITION
     out["config"] = to_dict(cfg)
     return out
+
+
+#: result.json's ``definitions`` entry of the ``robot`` record (demo --robot)
+ROBOT_DEFINITION = ("the arm of --robot (torch_hri.robots.arm_spec): arm_joints the hinge chain world -> TCP the "
+                    "controllers drive (q has one entry each), held_joints (held_modes) every other joint, held at "
+                    "home in the plant (a gripper's), continuous_joints the arm joints without a range (constant "
+                    "barrier bound inner.continuous_bound), replaced_servos the arm actuators the plant drives as "
+                    "torque motors, torque_limit per arm joint (N m; torque_limit_source); inner_gains: 'config' or "
+                    "'derived' (torch_hri.inner.defaults) per key, derived_defaults the derived values")
+
+#: the inner-loop keys ``demo --robot`` derives for an arm other than the shipped Panda unless the user sets them
+ROBOT_DERIVED_KEYS = ("k_i", "K2")
+
+
+def user_set_inner_keys(config: str | Path, overrides: Sequence[str]) -> set[str]:
+    """The ``inner.*`` keys of :data:`ROBOT_DERIVED_KEYS` the user set: with ``--set inner.KEY=...``, or in
+    their own ``--config`` file (a shipped config's values are the Panda's, not the user's)."""
+    out = {k.split("=", 1)[0].strip()[len("inner."):] for k in overrides if k.split("=", 1)[0].strip().startswith("inner.")}
+    path = Path(resolve_config(config)).resolve()
+    shipped = path.name in shipped_configs() and path == config_path(path.name).resolve()
+    if not shipped and path.is_file():
+        inner = (yaml.safe_load(path.read_text()) or {}).get("inner") or {}
+        if isinstance(inner, dict):
+            out |= set(inner)
+    return {k for k in out if k in ROBOT_DERIVED_KEYS}
+
+
+def is_shipped_panda(path: str | Path) -> bool:
+    """Whether ``path`` is the shipped ``assets/panda.xml`` (whose inner gains the configs are tuned for)."""
+    return Path(resolve_asset(path)).resolve() == asset_path("panda.xml").resolve()
+
+
+def robot_inner_config(cfg: HRIDemoConfig, robot: str | Path, config: str | Path,
+                       overrides: Sequence[str] = ()) -> HRIDemoConfig:
+    """``cfg`` for ``demo --robot ROBOT``: the configs' inner gains (``inner.k_i``, ``inner.K2``) are tuned for the
+    shipped Panda, so on any other arm, with 7 joints or not, they are set to null (derived from its model,
+    :func:`torch_hri.hri.builders.inner_gains`, as in configs/hri_demo_ur5e.yaml) unless the user set them
+    (:func:`user_set_inner_keys`: ``--set``, their own ``--config``). The shipped Panda file keeps them. In place."""
+    if is_shipped_panda(robot):
+        return cfg
+    mine = user_set_inner_keys(config, overrides)
+    for key in ROBOT_DERIVED_KEYS:
+        if key not in mine:
+            setattr(cfg.inner, key, None)
+    return cfg
+
+
+def robot_record(arm, path: str | Path, cfg: HRIDemoConfig, no_meshes: bool, dt: float) -> dict:
+    """result.json's ``robot`` record of ``demo --robot``: the file, the arm's joints (arm, held with their
+    modes, continuous), the replaced servos, the torque limits, and which inner gains were derived (values)."""
+    from torch_hri.hri.builders import inner_continuous_bound, inner_gains
+
+    spec = arm.spec
+    k_i, K2 = inner_gains(cfg, arm, dt)
+    cb = inner_continuous_bound(cfg, arm)
+    derived: dict = {}
+    for key, v in (("k_i", k_i), ("K2", K2)):
+        if getattr(cfg.inner, key) is None:
+            derived[f"inner.{key}"] = [float(f"{x:.6g}") for x in v]
+    if cb is not None and cfg.inner.continuous_bound is None:
+        derived["inner.continuous_bound"] = float(f"{cb:.6g}")
+    return {"model": str(path), "class": type(arm).__name__, "n_dof": arm.n_dof, "tcp": arm.site,
+            "arm_joints": list(spec.arm_joints), "held_joints": list(spec.held_joints),
+            "held_modes": list(spec.held_modes), "continuous_joints": list(spec.continuous_joints),
+            "continuous_bound": cb, "replaced_servos": list(spec.replaced_servos),
+            "torque_limit": arm.torque_limit.tolist(), "torque_limit_source": spec.torque_limit_source,
+            "home_source": spec.home_source, "no_meshes": bool(no_meshes),
+            "inner_gains": {key: "derived" if getattr(cfg.inner, key) is None else "config" for key in ("k_i", "K2")},
+            "derived_defaults": derived}
 
 
 def _finite_or_none(v) -> float | None:
@@ -667,9 +740,15 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     parser.add_argument("--render", action="store_true",
                         help="also write DIR/render/hri_demo.mp4 with MuJoCo's offscreen renderer")
     parser.add_argument("--robot", default=None,
-                        help="MJCF file of another arm (torch_hri.robots.SerialArm; null inner.k_i / inner.K2 "
-                             "are derived from the model, e.g. configs/hri_demo_ur5e.yaml); default the Panda")
+                        help="MJCF file of another arm, as its maker ships it (torch_hri.robots.SerialArm: a "
+                             "gripper's joints held, continuous joints with the constant bound "
+                             "inner.continuous_bound); its inner.k_i / inner.K2 are derived from the model unless "
+                             "--set or your own --config sets them (assets/panda.xml keeps the config's); default "
+                             "the Panda")
     parser.add_argument("--tcp", default=None, help="TCP site of --robot (default: 'tcp', else 'attachment_site')")
+    parser.add_argument("--no-meshes", action="store_true",
+                        help="with --robot: compile the arm's file without its mesh geoms (missing visual meshes "
+                             "are dropped with a warning anyway)")
     parser.add_argument("--engine", choices=ENGINES, default=default_engine(),
                         help="what steps the 1 kHz loop: 'compiled' (torch.compile of the whole step, checked against "
                              "eager over the first 100 ms; the Panda only, other arms run eager with a note) or "
@@ -690,16 +769,27 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
             raise ValueError("--replay: reruns a recorded session without a viewer; drop --viewer / --record")
         if args.overrides or args.config != DEFAULT_CONFIG:
             raise ValueError("--replay: the session's config comes from its record; drop --config / --set")
+        if args.robot is not None:
+            raise ValueError("--replay: a record holds the Panda's sessions only (it does not carry an arm file); "
+                             "drop --robot")
         from torch_hri.config import from_dict
         from torch_hri.hri.live import load_record
 
         record = load_record(args.replay)
         cfg = from_dict(HRIDemoConfig, record.config)
-        args.engine = record.engine if record.engine in ENGINES else args.engine
+        if record.engine not in ENGINES:
+            raise ValueError(f"--replay: '{args.replay}' key 'engine': expected one of {', '.join(ENGINES)}, got "
+                             f"{record.engine!r}")
+        args.engine = record.engine  # the record's engine: the same numbers to the last bit
     else:
         cfg = config_from_args(HRIDemoConfig, args)
     if args.record is not None and not args.viewer:
         raise ValueError("--record: records a --viewer session; add --viewer")
+    if args.record is not None and args.robot is not None:
+        raise ValueError("--record: a record replays the Panda's sessions only (it does not carry an arm file); "
+                         "drop --record or --robot")
+    if args.record is not None and not Path(args.record).resolve().parent.is_dir():
+        raise ValueError(f"--record: the folder of '{args.record}' does not exist")
     if args.viewer:
         from torch_hri.hri.viewer import display_error
 
@@ -712,28 +802,39 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
                          "(the mouse is the human)")
     scripted = cfg.human.scripted if cfg.human.scripted is not None else not live_mode
     cfg.human.scripted = scripted
-    arm = None
+    arm, robot_path = None, None
+    if args.no_meshes and args.robot is None:
+        raise ValueError("--no-meshes: applies to the arm of --robot FILE; the default Panda has no missing meshes")
     if args.robot is not None:
+        import sys
+
         from torch_hri.robots.serial_arm import SerialArm
 
-        arm = SerialArm.from_file(args.robot, tcp=args.tcp)
+        robot_path = resolve_asset(args.robot)
+        arm = SerialArm.from_file(robot_path, tcp=args.tcp, no_meshes=args.no_meshes)
         if arm.xml is None:
             raise ValueError(f"--robot: '{args.robot}' is a URDF, which gives the model but no actuators to "
                              f"simulate; the demo needs an MJCF file with one actuator per joint")
-        if Path(resolve_config(args.config)).resolve() == Path(resolve_config(DEFAULT_CONFIG)).resolve():
-            # the shipped config's inner gains are the Panda's: for an arm with another number of joints
-            # they are derived from its model (as in configs/hri_demo_ur5e.yaml); --set values still win
-            base = load_config(HRIDemoConfig, resolve_config(DEFAULT_CONFIG))
-            for key in ("k_i", "K2"):
-                if getattr(base.inner, key) is not None and len(getattr(base.inner, key)) != arm.n_dof:
-                    setattr(base.inner, key, None)
-            cfg = apply_overrides(base, args.overrides)
+        if arm.n_dof < 3:
+            raise ValueError(f"--robot: '{args.robot}' has {arm.n_dof} arm joint(s); the demo's outer loop moves the "
+                             f"TCP in x, y and z, which needs at least 3")
+        if arm.n_dof < 6:
+            print(f"warning: {args.robot} has {arm.n_dof} arm joints: the demo's IK (torch_hri.hri.reference) also "
+                  f"holds the home orientation, which fewer than 6 joints cannot do while following x_r, so the TCP "
+                  f"lags the admittance's reference and the learned law may be far from the model's",
+                  file=sys.stderr)
+        if record is None:  # a --replay'ed session keeps its recorded config as it is
+            cfg = robot_inner_config(cfg, robot_path, args.config, args.overrides)
+        if arm.spec.torque_limit_source == "estimated":
+            print(f"warning: {args.robot} bounds no joint torque; using limits estimated from its gravity torques "
+                  f"{[round(x, 1) for x in arm.torque_limit.tolist()]} N·m (add forcerange to the actuators)",
+                  file=sys.stderr)
     t0 = time.perf_counter()
     if arm is not None:
         from torch_hri.sim.mujoco_plant import MujocoPlant
 
-        plant = MujocoPlant(1, path=args.robot, perturbation=cfg.plant.perturbation(), seed=cfg.plant.seed,
-                            kinematics=arm)
+        plant = MujocoPlant(1, path=robot_path, perturbation=cfg.plant.perturbation(), seed=cfg.plant.seed,
+                            kinematics=arm, no_meshes=args.no_meshes)
         try:
             loop = DoubleLoop(cfg, arm, plant)  # validates the config before anything is written
         except Exception:
@@ -764,11 +865,18 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
                 live = RecordReplay(record, scripted)
             try:
                 res = loop.run(progress=cfg.output.progress and live is None, writer=writer, live=live)
+            except BaseException:
+                if session is not None and args.record is not None:  # a crashed session is the one to replay
+                    session.record.completed = False
+                    session.record.save(args.record)
+                raise
             finally:
                 if session is not None:
                     session.close()
             if session is not None and args.record is not None:
                 session.record.save(args.record)
+            if record is not None:
+                live.check(res.timing["steps"])  # the replay followed its record, or a one-line error
             # held-out replays under the initial, learned and optimal laws: after the run, from a fresh plant
             # state, with the loop's state restored, so nothing above changes (torch_hri.hri.replay)
             rep = replay_after_run(loop) if cfg.phases.replay > 0 and loop.learned is not None else None
@@ -790,15 +898,16 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
                               f"{100 * FORCE_SCALE:g} cm per N; green sphere: the human's target x_d): "
                               f"[{VIDEO}]({VIDEO})", ""]
         wall = time.perf_counter() - t0
-        result = build_result(res, cfg, wall)
+        result = build_result(res, cfg, wall, robot=None if arm is None else
+                              robot_record(arm, robot_path, cfg, args.no_meshes, loop.dt))
         result["engine"] = engine
         if session is not None or record is not None:
             result["live"] = {"mode": "viewer" if session is not None else "replay",
                               "record": args.record if session is not None else args.replay,
                               "scripted_human": scripted, "steps": res.timing["steps"],
                               "stopped_early": res.timing["stopped_early"],
-                              "switch_steps": (session or live).record.switch_steps,
-                              "cycle_starts": (session or live).record.cycle_starts,
+                              "switch_steps": (session.record.switch_steps if session is not None else live.switched),
+                              "cycle_starts": (session.record.cycle_starts if session is not None else live.restarted),
                               "held_steps": len((session or live).record.anchors),
                               "pacing": session.pacing() if session is not None else None}
         result["summary"]["engine"] = res.timing["engine"]
