@@ -72,6 +72,8 @@ nav:
       - Sensing and libfranka's command path: sensing.md
       - Any serial arm: robots.md
       - The double-loop pHRI demo: hri_demo.md
+      - The demo's engines (eager, compiled): engine.md
+      - A person in the loop (--viewer): viewer.md
       - Learned dynamics that generalise: generalization.md
       - Reading the seed paper: paper_notes.md
       - Panda facts: panda_facts.md

@@ -27,7 +27,8 @@ def test_viewer_session_under_xvfb_pushes_the_plant_and_the_sensor(tmp_path):
     the hand for 1.2 s is the human's force on the plant (up to its spring's 10 N) and the wrist sensor reads it as
     any contact force; the TCP yields; the recorded session replayed by ``demo --replay`` gives the live run's
     result.json numbers; a screenshot is saved (tmp_path/viewer.png)."""
-    env = dict(os.environ, MUJOCO_GL="glfw", OMP_NUM_THREADS="1")
+    # one rasteriser thread for Mesa's software GL: it would take both cores of a CI machine from the loop
+    env = dict(os.environ, MUJOCO_GL="glfw", OMP_NUM_THREADS="1", LP_NUM_THREADS="1")
     env.pop("DISPLAY", None)
     p = subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 1280x720x24", sys.executable,
                         str(ROOT / "scripts" / "viewer_session.py"), str(tmp_path)] + sum((["--set", s] for s in TINY), []),

@@ -23,7 +23,10 @@ def summarize_run(L: dict, q_min: torch.Tensor, q_max: torch.Tensor) -> dict:
     out["bounds_held"] = bool((margin > 0).all())
     out["min_margin_rad"] = float(margin.min())
     out["joint_limit_violations"] = int(((L["q"] < qmin) | (L["q"] > qmax)).sum())
-    out["min_joint_limit_margin_rad"] = float(torch.minimum(L["q"] - qmin, qmax - L["q"]).min())
+    # over the limited joints only (a continuous joint's ±inf limits have no margin); null when there are none
+    margin = torch.minimum(L["q"] - qmin, qmax - L["q"])
+    limited = torch.isfinite(torch.as_tensor(qmin)) & torch.isfinite(torch.as_tensor(qmax))
+    out["min_joint_limit_margin_rad"] = float(margin[..., limited].min()) if bool(limited.any()) else None
     out["torque_saturation_fraction"] = float(L["saturated"].float().mean())
     out["max_abs_torque"] = L["tau"].abs().amax(0).tolist()
     out["finite"] = bool(all(torch.isfinite(v.float()).all() for v in L.values()))

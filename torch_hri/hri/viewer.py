@@ -42,10 +42,12 @@ from .live import LiveRecord, Recorder
 from .outer_learning import true_outer_model
 from .config import resolved_gamma
 
-__all__ = ["ViewerSession", "display_error", "SLIP_S", "KEY_NEW_CYCLE", "KEY_QUIT"]
+__all__ = ["ViewerSession", "display_error", "SLIP_S", "OVERLAY_PERIOD_S", "KEY_NEW_CYCLE", "KEY_QUIT"]
 
 #: a lag behind real time above this is dropped (the clock is reset), not caught up at full speed [s]
 SLIP_S = 0.1
+#: the overlay's text is refreshed at most this often [s of wall time] (a person reads it at a few Hz)
+OVERLAY_PERIOD_S = 0.25
 #: GLFW key codes of the session's keys
 KEY_NEW_CYCLE, KEY_QUIT = ord("N"), 256
 _PHASES = ("collect", "learn", "apply")
@@ -119,6 +121,7 @@ class ViewerSession(Recorder):
         """Before the first step: the real-time clock starts."""
         super().start(loop, p_home)
         self.t0 = self._last_frame = time.perf_counter()
+        self._last_text = -float("inf")
         self.k_clock = 0  # the step whose end the clock's origin t0 stands for (moved by a slip)
 
     def restart_requested(self, k: int) -> bool:
@@ -173,7 +176,10 @@ class ViewerSession(Recorder):
             if self.driver is not None:
                 self.driver(self, k)
             self._read_perturbation(out)
-            self.handle.set_texts(self._overlay(k, phase, out))
+            if now - self._last_text >= OVERLAY_PERIOD_S:
+                # set_texts waits for the renderer's lock, which a software renderer holds for a whole frame
+                self._last_text = now
+                self.handle.set_texts(self._overlay(k, phase, out))
             self.handle.sync()
         if (k + 1) % self.frame_every:
             return
