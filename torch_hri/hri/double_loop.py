@@ -29,7 +29,9 @@ The modules of this package, one job each: ``config`` (typed config, validation)
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import gc
 import math
 import threading
 import time
@@ -92,6 +94,16 @@ class DoubleLoopResult:
     learned: Optional[LearnedLaw]
     metrics: dict
     timing: dict
+
+
+@contextlib.contextmanager
+def _restore_gc(enabled: bool):
+    """Re-enable the garbage collector on the way out (an exception too) if it was on before."""
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
 
 
 class DoubleLoop:
@@ -266,7 +278,12 @@ class DoubleLoop:
         t_start = time.perf_counter()
         step_s = []  # wall time of each whole 1 ms step, the phase-2 solve taken out
         k, k0, k_end = 0, 0, n_steps  # k0: the current cycle's first step (a live session may start new ones)
-        with torch.no_grad():  # MuJoCo is not differentiable: no graph is needed in the closed loop
+        # Python's cyclic garbage collector off for the loop, as in a real-time loop: its full passes walk every
+        # logged tensor (the logs grow to ~10^5 objects in the 50 s demo) and cost 15-20 % of the step on average
+        # and its worst stalls; the loop makes no reference cycles (refcounting frees its temporaries)
+        gc_was_enabled = gc.isenabled()
+        gc.disable()
+        with torch.no_grad(), _restore_gc(gc_was_enabled):  # MuJoCo is not differentiable: no graph is needed
             while k < k_end:
                 t_step = time.perf_counter()
                 kc = k - k0
