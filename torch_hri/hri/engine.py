@@ -57,7 +57,7 @@ class StepOut:
     plant's lever arm for F_true); F_raw: the force as measured (wrist sensor or
     joint-torque estimate); F: what the outer loop and the controller use (F_raw less the calibrated bias, if
     any); x, xd: the true TCP position from home and velocity; y (1, 3, 3): this step's outer output
-    [ẋ, x, s1] per axis; u (1, 3): the held interaction input; x_r, xd_r: the virtual reference before this
+    [ẋ, x, s1] per axis (at an outer sample; the eager engine gives None between them); u (1, 3): the held interaction input; x_r, xd_r: the virtual reference before this
     step's integration; q_r (1, n); z1 (1, n), margin (1,), inside (1,) of the barrier; nn_out (1, n);
     tau_cmd, tau (saturated), tau_sent, tau_applied (1, n); rate_clipped (1, n) bool or None (no command
     path)."""
@@ -68,7 +68,7 @@ class StepOut:
     F: torch.Tensor
     x: torch.Tensor
     xd: torch.Tensor
-    y: torch.Tensor
+    y: Optional[torch.Tensor]
     u: torch.Tensor
     x_r: torch.Tensor
     xd_r: torch.Tensor
@@ -111,9 +111,9 @@ class EagerEngine:
         self.loop.admittance.reset_history()
 
     def _tcp(self, q: torch.Tensor, qd: torch.Tensor):
+        """TCP position from home, linear velocity (1, 3) and orientation (1, 3, 3) at q, q̇."""
         p, R, J6 = self.loop.panda.fk_jacobian(q)
-        self._R = R
-        return p - self.p_home, (J6[..., :3, :] @ qd[..., None])[..., 0]
+        return p - self.p_home, (J6[..., :3, :] @ qd[..., None])[..., 0], R
 
     def step(self, k: int, q: torch.Tensor, qd: torch.Tensor, s: torch.Tensor, explore: Optional[torch.Tensor],
              human: float = 1.0) -> StepOut:
@@ -122,8 +122,7 @@ class EagerEngine:
         factor on the human's force (:meth:`DemoScenario.forces <torch_hri.hri.scenario.DemoScenario.forces>`)."""
         lp = self.loop
         o, dt, adm = lp.cfg.outer, lp.dt, lp.admittance
-        x, xd = self._tcp(q, qd)
-        R_tcp = self._R
+        x, xd, R_tcp = self._tcp(q, qd)
         xdd = (xd - self.xd_prev) / dt  # the previous step's TCP acceleration (MuJoCo: q̇⁺ = q̇ + dt q̈)
         self.xd_prev = xd
         F_true, F_meas = lp.scenario.forces(x, xd, xdd, s, human)
@@ -131,14 +130,16 @@ class EagerEngine:
         if lp.sensor is not None:  # the controller's view; the world above acts on the true state
             q, qd, F_meas = lp.sensor(q, qd, F_meas)
             if o.output == "measured":
-                x_m, xd_m = self._tcp(q, qd)
+                x_m, xd_m, _ = self._tcp(q, qd)
         if lp.force_estimate is not None:  # force hook: the estimate replaces the wrist reading
             F_meas = lp.force_estimate(q, qd)
         F_raw = F_meas
         if lp.force_bias is not None:  # the calibrated bias at the measured TCP offset
             F_meas = lp.force_bias(F_meas, lp.panda.fk(q)[0] - self.p_home)
-        y = torch.stack([self.xd_r, self.x_r, s[..., 0]] if o.output == "reference" else [xd_m, x_m, s[..., 0]], -1)
+        y = None  # read at outer samples only (the compiled module returns it every step, branch-free)
         if explore is not None:  # outer sample: y_k, then u_k held for h (zero-order hold)
+            y = torch.stack([self.xd_r, self.x_r, s[..., 0]] if o.output == "reference" else [xd_m, x_m, s[..., 0]],
+                            -1)
             self.u = adm.outer_step(y, explore[None])
         x_r_k, xd_r_k = self.x_r, self.xd_r
         self.x_r, self.xd_r, xdd_r = adm.admittance.step(self.x_r, self.xd_r, F_meas, self.u, dt)
