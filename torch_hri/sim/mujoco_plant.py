@@ -33,6 +33,8 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
+import operator
 import os
 from pathlib import Path
 
@@ -44,6 +46,11 @@ from ..robots.arm_spec import arm_spec
 from ..robots.panda import Panda, compile_mjcf, load_mjcf_text
 from ..robots.perturb import Perturbation, PerturbationConfig, perturb_model
 from ..validation import check_device, check_finite, check_tensor
+
+try:  # the ufunc np.clip ends in, without the ~3 µs of its Python wrappers
+    from numpy._core.umath import clip as _np_clip
+except ImportError:  # numpy < 2
+    _np_clip = np.clip
 
 __all__ = ["MujocoPlant", "PlantState", "SimulationDiverged"]
 
@@ -183,11 +190,20 @@ class MujocoPlant:
         self._vall = slice(1 + base.nq, 1 + base.nq + base.nv)
         self._dof_pos = np.full(base.nv, -1, dtype=np.int64)  # arm dof -> its column in q, -1 for held dofs
         self._dof_pos[list(self.spec.dof_adr)] = np.arange(n)
+        self._dof_col = self._dof_pos.tolist()
         self._nstate = mujoco.mj_stateSize(base, _STATE_SPEC)
         self._nctrl = mujoco.mj_stateSize(base, _CTRL_SPEC)
         self._state = np.zeros((batch_size, self._nstate))
         self._ctrl = np.zeros((batch_size, 1, self._nctrl))
         self._out = np.zeros((batch_size, 1, self._nstate))
+        # the one-robot, one-timestep path of step() and joint_losses() (the demo's 1 kHz loop), where Python and
+        # numpy call overhead, not mj_step, was the cost; False sends every call down the general path
+        self._lean = batch_size == 1 and not self._use_rollout
+        self._native = dtype == torch.float64 and self.device.type == "cpu"  # tensors handed out without a copy
+        self._qsel, self._vsel = _cols(self._qcols), _cols(self._vcols)
+        self._new0 = np.empty(self._nstate)
+        self._ctrl_act = self._ctrl[0, 0, : base.nu]
+        self._lean_bound = None  # (MjData, its ctrl, its wrench body's xfrc_applied row, its warning counters)
         self._wrench_body = int(self.spec.tcp_body)
         self._extra_bodies: set[int] = set()  # bodies given a body_wrench by step (link disturbances)
         self._xfrc_off = base.nu + 6 * self._wrench_body
@@ -198,11 +214,15 @@ class MujocoPlant:
         mujoco.mj_kinematics(base, d0)
         p_tcp, R_tcp = self.kin.fk(self.kin.q_home.to(torch.float64))
         self._lever_tcp = torch.tensor(R_tcp.numpy().T @ (p_tcp.numpy() - np.array(d0.xipos[self._wrench_body])))
+        self._lever_np = self._lever_tcp.numpy()  # shares the tensor's memory
+        self._ctrl_tcp = self._ctrl[0, 0, self._xfrc_off: self._xfrc_off + 6]
         # ctrl is in actuator order: arm joint j's torque goes to actuator _arm_act[j]; the held actuators
         # keep their home controls (constant, written once per step with the torques)
         self._arm_act = np.array(self.spec.actuator_ids, dtype=np.int64)
         self._ctrl_home = np.nan_to_num(np.array(self.spec.held_ctrl, dtype=np.float64), nan=0.0)
         self._lim_np = np.array(self.spec.torque_limit, dtype=np.float64)
+        self._neg_lim = -self._lim_np
+        self._arm_sel = _cols(self._arm_act)
         self.torque_limit = torch.tensor(self._lim_np, dtype=dtype, device=self.device)
         self.velocity_limit = torch.tensor(self.spec.velocity_limit, dtype=dtype, device=self.device)
         # ±inf on continuous joints: limit checks count limited joints only
@@ -246,7 +266,7 @@ class MujocoPlant:
         until the next step, so kinematics caches keyed on it work)."""
         self._check_open("q")
         q = self._q_cpu()
-        if self.dtype == torch.float64 and self.device.type == "cpu":
+        if self._native:
             return q
         return q.to(self.device, self.dtype)
 
@@ -254,7 +274,7 @@ class MujocoPlant:
     def qd(self) -> torch.Tensor:
         """(B, n) joint velocities."""
         self._check_open("qd")
-        return torch.as_tensor(self._state[:, self._vcols], dtype=self.dtype, device=self.device)
+        return self._tensor(self._take(self._vsel))
 
     def state(self) -> PlantState:
         """The current :class:`PlantState`: t [s], q, qd: (B, n), and the torque applied / saturation flags
@@ -276,7 +296,22 @@ class MujocoPlant:
                                f"(batch_size {self.batch_size} >= parallel_threshold); use a smaller batch")
         n = self.n_dof
         out = np.zeros((self.batch_size, n))
-        if self._stepped:
+        if self._stepped and self._lean:
+            # the same sums in Python floats, in the same order (np.add.at adds row by row): a handful of rows
+            # cost less as lists than as a dozen small numpy calls
+            d = self.datas[0]
+            k = d.nefc
+            types = d.efc_type[:k].tolist()
+            acc = [0.0] * n
+            if _FRICTION_DOF in types:
+                ids, force, col = d.efc_id[:k].tolist(), d.efc_force[:k].tolist(), self._dof_col
+                for r, kind in enumerate(types):
+                    if kind == _FRICTION_DOF and col[ids[r]] >= 0:  # a friction row's id is its dof
+                        acc[col[ids[r]]] += force[r]
+            damping = self.perturbations[0].extra_damping
+            out[0] = acc
+            out -= damping * self._state[0, self._vsel]
+        elif self._stepped:
             # each robot's data still holds the constraint solve of its last step: the dofs' friction-loss rows
             # (joint-limit and contact rows are not losses of the drive)
             for b, d in enumerate(self.datas):
@@ -285,7 +320,7 @@ class MujocoPlant:
                 rows = np.nonzero((d.efc_type[:d.nefc] == _FRICTION_DOF) & arm)[0]
                 np.add.at(out[b], self._dof_pos[ids[rows]], d.efc_force[rows])
             out -= np.stack([p.extra_damping for p in self.perturbations]) * self._state[:, self._vcols]
-        return torch.as_tensor(out, dtype=self.dtype, device=self.device)
+        return self._tensor(out)
 
     def reset(self, q0: torch.Tensor | None = None, qd0: torch.Tensor | None = None) -> PlantState:
         """Reset all robots to ``q0, qd0: (B, n) or (n,)`` (default: the ``home`` keyframe, at rest), t = 0.
@@ -353,10 +388,20 @@ class MujocoPlant:
         Nothing else sees it (no sensor, no controller). None: no extra wrench.
         ``tcp_rotation``: (B, 3, 3) the TCP's orientation at the current q, when the caller computed it already (the
         demo's engines do, for the TCP velocity); it saves the FK of the wrench's lever arm. One step only.
+        One robot stepped once with float64 CPU tensors (the demo's 1 kHz loop) skips the batch bookkeeping:
+        the same numbers to the bit, the same errors, at a few µs of Python around ``mj_step``.
 
         Raises ValueError for a wrong shape or NaN/inf ``tau`` / ``wrench`` / ``body_wrench`` or an unknown
         body index, RuntimeError if the plant is closed, :class:`SimulationDiverged` if a robot's state
         becomes non-finite or too fast."""
+        if self._lean and n_steps.__class__ is int and n_steps == 1 and not self._closed and not self._use_rollout:
+            st = self._step_lean(tau, wrench, body_wrench, tcp_rotation)
+            if st is not None:
+                return st
+        return self._step_general(tau, wrench, n_steps, body_wrench, tcp_rotation)
+
+    def _step_general(self, tau, wrench, n_steps, body_wrench, tcp_rotation) -> PlantState:
+        """:meth:`step` for any batch, any inputs: the reference the one-robot path must equal bit for bit."""
         self._check_open("step")
         B, n = self.batch_size, self.n_dof
         check_tensor("tau", tau, (n,))
@@ -410,6 +455,86 @@ class MujocoPlant:
         self._stepped = True
         return self.state()
 
+    def _step_lean(self, tau, wrench, body_wrench, tcp_rotation) -> PlantState | None:
+        """:meth:`step` of one robot over one timestep at a few µs of overhead around ``mj_step``; None, with nothing
+        changed, where ``tau: (1, n)``, ``wrench: (1, 3|6)`` or ``tcp_rotation: (1, 3, 3)`` is not a plain float64
+        CPU tensor of that shape, or tau / wrench is not finite (the general path then converts it or raises
+        its error). Every number is computed by the general path's operations (numpy's clip and cross
+        formulas, the same matmul), so the state, torques and flags equal the general path's to the bit."""
+        tau_np = _plain64(tau, ((1, self.n_dof),))
+        if tau_np is None:
+            return None
+        total = sum(tau_np.tolist()[0])  # finite only if every entry is (an overflow just takes the general path)
+        w = R = None
+        if wrench is not None:
+            w_np = _plain64(wrench, _WRENCH_SHAPES)
+            if w_np is None:
+                return None
+            w = w_np.tolist()[0]
+            total += sum(w)
+        if not math.isfinite(total):
+            return None
+        if tcp_rotation is not None:
+            R = _plain64(tcp_rotation, ((1, 3, 3),))
+            if R is None:
+                return None
+        # the checks above are the general path's up to here: its body_wrench errors come next, as there
+        extra = self._body_wrench_np(body_wrench)
+        sat = np.abs(tau_np) > self._lim_np
+        tau_c = _np_clip(tau_np, self._neg_lim, self._lim_np)
+        ctrl, xfrc = self._ctrl_act, self._ctrl_tcp
+        ctrl[:] = self._ctrl_home
+        ctrl[self._arm_sel] = tau_c[0]
+        if w is None:
+            xfrc[:] = 0.0
+        elif R is None:
+            xfrc[:] = self.tcp_wrench_to_xfrc(self._q_cpu(), wrench).numpy()[0]
+        else:
+            l0, l1, l2 = (R @ self._lever_np)[0].tolist()
+            f0, f1, f2 = w[:3]
+            m0, m1, m2 = w[3:] if len(w) == 6 else (0.0, 0.0, 0.0)  # + 0.0 as the general path: -0.0 -> 0.0
+            # np.cross's formula term by term (a separate product and difference each, no fused multiply-add)
+            xfrc[:] = (f0, f1, f2, l1 * f2 - l2 * f1 + m0, l2 * f0 - l0 * f2 + m1, l0 * f1 - l1 * f0 + m2)
+        if self._extra_bodies:
+            self._apply_body_wrench(extra, slice(self._xfrc_off, self._xfrc_off + 6), tcp_written=w is not None)
+        m, d = self.models[0], self.datas[0]
+        bound = self._lean_bound
+        if bound is None or bound[0] is not d:  # the plant's data were swapped (subset, dataset batches)
+            bound = self._lean_bound = (d, d.ctrl, d.xfrc_applied[self._wrench_body], d.warning.number)
+        _, d_ctrl, d_tcp, warnings = bound
+        state = self._state[0]
+        mujoco.mj_setState(m, d, state, _STATE_SPEC)
+        d_ctrl[:] = ctrl
+        d_tcp[:] = xfrc
+        for bid in self._extra_bodies:
+            d.xfrc_applied[bid] = self._ctrl[0, 0, m.nu + 6 * bid: m.nu + 6 * bid + 6]
+        warnings[_BAD_WARNING_IDX] = 0
+        mujoco.mj_step(m, d)
+        warned = max(_bad_counts(warnings.tolist())) > 0
+        new = self._new0
+        mujoco.mj_getState(m, d, new, _STATE_SPEC)
+        s = new.tolist()
+        # _check's tests on Python floats (the same IEEE operations); anything doubtful is left to _check itself
+        if (warned or not math.isfinite(sum(s)) or max(map(abs, s[self._vall])) > self.max_qvel
+                or abs(s[0] - (float(state[0]) + self.dt)) > 1e-9):
+            self._warned = [0] if warned else []
+            self._check(new[None])
+        self._warned = []
+        state[:] = new
+        self._q_t = q = torch.from_numpy(self._take(self._qsel))
+        self._q_v = q._version
+        if self._native:
+            self._last_tau = torch.from_numpy(tau_c)
+            self._last_sat = torch.from_numpy(sat)
+            qd = torch.from_numpy(self._take(self._vsel))
+        else:
+            self._last_tau = torch.from_numpy(tau_c).to(self.device, self.dtype)
+            self._last_sat = torch.from_numpy(sat).to(self.device)
+            q = q.to(self.device, self.dtype)
+            qd = self._tensor(self._take(self._vsel))
+        self._stepped = True
+        return PlantState(s[0], q, qd, self._last_tau, self._last_sat)
+
     def _body_wrench_np(self, body_wrench: dict | None) -> dict:
         """``body_wrench`` checked and as ``{body_id: (B, 6) float64 numpy}``; remembers every body ever
         given, so a later step without it clears its slice of ``xfrc_applied``."""
@@ -444,9 +569,17 @@ class MujocoPlant:
     def _q_cpu(self) -> torch.Tensor:
         """(B, n) float64 CPU joint positions of the current state, one tensor object per state."""
         if self._q_t is None or self._q_t._version != self._q_v:  # rebuilt if a caller edited it in place
-            self._q_t = torch.from_numpy(self._state[:, self._qcols])
+            self._q_t = torch.from_numpy(self._take(self._qsel))
             self._q_v = self._q_t._version
         return self._q_t
+
+    def _take(self, cols) -> np.ndarray:
+        """(B, len) a fresh copy of the state's columns ``cols`` (a slice or an index array)."""
+        return self._state[:, cols].copy() if isinstance(cols, slice) else self._state[:, cols]
+
+    def _tensor(self, x: np.ndarray) -> torch.Tensor:
+        """A fresh float64 array as a tensor of the plant's dtype and device (no copy where those are float64 CPU)."""
+        return torch.from_numpy(x) if self._native else torch.as_tensor(x, dtype=self.dtype, device=self.device)
 
     def _advance(self) -> np.ndarray:
         if self._use_rollout:
@@ -565,6 +698,29 @@ def _default_kinematics(xml: str, model: mujoco.MjModel, spec):
 
 
 _BAD_WARNINGS = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADCTRL)]
+_BAD_WARNING_IDX = np.array(_BAD_WARNINGS)
+_bad_counts = operator.itemgetter(*_BAD_WARNINGS)
+
+
+def _cols(idx: np.ndarray):
+    """``idx`` as the equal slice where it is a run of consecutive indices (a cheaper copy), else itself."""
+    if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+        return slice(int(idx[0]), int(idx[0]) + len(idx))
+    return idx
+
+
+_WRENCH_SHAPES = ((1, 3), (1, 6))
+
+
+def _plain64(x, shapes: tuple) -> np.ndarray | None:
+    """The numpy view of ``x`` where it is a plain float64 CPU tensor of one of ``shapes`` not requiring grad, else None."""
+    if (x.__class__ is not torch.Tensor or x.dtype is not torch.float64 or x.shape not in shapes or x.requires_grad
+            or x.layout is not torch.strided):
+        return None
+    try:
+        return x.numpy() if x.is_cpu else None
+    except (RuntimeError, TypeError):  # not viewable (e.g. a negative-bit view): the general path's conversion
+        return None
 
 
 def _clear_warnings(d: mujoco.MjData) -> None:
