@@ -35,7 +35,7 @@ __all__ = ["DemoStepModule", "STEP_OUTPUTS"]
 
 #: the names of :meth:`DemoStepModule.forward`'s outputs, in order
 STEP_OUTPUTS = ("F_true", "x", "xd", "R_tcp", "tau_applied", "tau_sent", "rate_clipped", "tau", "tau_cmd", "F_meas", "y",
-                "u", "x_r", "xd_r", "q_r", "z1", "margin", "inside", "nn_out", "q_meas")
+                "u", "x_r", "xd_r", "q_r", "z1", "margin", "inside", "nn_out", "q_meas", "ok")
 
 
 class DemoStepModule(nn.Module):
@@ -46,13 +46,18 @@ class DemoStepModule(nn.Module):
             they are; its own exosystem and exploration are not).
         cfg: the demo config (environment, human, outer exosystem keys).
         human_noise_std: σ of the wrist sensor's force noise [N] (the demo's: 0 with the joint-torque estimate).
+        q_lower, q_upper: (7,) the joint limits shrunk by ``inner.bound_margin`` that the joint reference must stay
+            strictly inside (the loop's barrier limits, ``DoubleLoop.barrier.lower`` / ``upper``).
 
     ``forward(q, qd, k, s, explore, noise, tau_prev, losses_prev, human)`` (human (): the factor on the human's
     force, 1 a person holds the TCP, 0 nobody) returns the tuple of :data:`STEP_OUTPUTS`:
-    F_true, x, ẋ (1, 3) and the TCP's orientation (1, 3, 3) of the world, then what :meth:`DeployedDoubleLoop.loop_step` returns.
+    F_true, x, ẋ (1, 3) and the TCP's orientation (1, 3, 3) of the world, then what :meth:`DeployedDoubleLoop.loop_step` returns,
+    then ``ok`` () bool: q_lower < q_r < q_upper on every joint and z1 inside the barrier (the loop's two per-step
+    checks folded into the compiled graph, so that the loop reads one flag a step instead of six small ops).
     """
 
-    def __init__(self, loop: DeployedDoubleLoop, cfg: HRIDemoConfig, human_noise_std: float) -> None:
+    def __init__(self, loop: DeployedDoubleLoop, cfg: HRIDemoConfig, human_noise_std: float,
+                 q_lower: Tensor, q_upper: Tensor) -> None:
         super().__init__()
         self.loop = loop
         self.panda = loop.panda
@@ -61,6 +66,8 @@ class DemoStepModule(nn.Module):
         self.world = ScenarioModule(cfg, loop.p_home.reshape(3), self.dt, dtype)
         self.world.noise_std = float(human_noise_std)
         self.register_buffer("xd_prev", torch.zeros(1, 3, dtype=dtype))
+        self.register_buffer("q_lower", q_lower.detach().to(dtype).clone().reshape(1, -1))
+        self.register_buffer("q_upper", q_upper.detach().to(dtype).clone().reshape(1, -1))
 
     @torch.jit.unused
     def reset(self) -> None:
@@ -100,4 +107,7 @@ class DemoStepModule(nn.Module):
         xdd = (xd - self.xd_prev) / self.dt
         self.xd_prev.copy_(xd)
         F_true, F_meas = self.world.forces_at(x, xd, xdd, s, noise, human)
-        return (F_true, x, xd, R) + self.loop.loop_step(q, qd, F_meas, k, s, explore)
+        out = self.loop.loop_step(q, qd, F_meas, k, s, explore)
+        q_r, inside = out[10], out[13]
+        ok = ((q_r > self.q_lower) & (q_r < self.q_upper)).all() & inside.all()
+        return (F_true, x, xd, R) + out + (ok,)

@@ -347,8 +347,13 @@ class DoubleLoop:
                         episodes.add(u[0][:, None], y[0])
                     k_outer += 1
                 q_r = out.q_r
-                outside = (q_r <= lo) | (q_r >= hi)
-                if bool(outside.any() | ~out.inside.all()):  # one sync a step for both checks
+                # one sync a step for both checks (the compiled engine folds them into its graph: out.ok)
+                if out.ok is not None:
+                    bad = not bool(out.ok)
+                else:
+                    bad = bool(((q_r <= lo) | (q_r >= hi)).any() | ~out.inside.all())
+                if bad:
+                    outside = (q_r <= lo) | (q_r >= hi)
                     if bool(outside.any()):
                         j = int(outside.nonzero()[0, 1])
                         raise RuntimeError(f"t = {k * dt:.3f} s: the joint reference q_r of joint {j + 1} left the "

@@ -60,7 +60,8 @@ class StepOut:
     [ẋ, x, s1] per axis (at an outer sample; the eager engine gives None between them); u (1, 3): the held interaction input; x_r, xd_r: the virtual reference before this
     step's integration; q_r (1, n); z1 (1, n), margin (1,), inside (1,) of the barrier; nn_out (1, n);
     tau_cmd, tau (saturated), tau_sent, tau_applied (1, n); rate_clipped (1, n) bool or None (no command
-    path)."""
+    path); ok () bool: q_r strictly inside the shrunk joint limits and z1 inside the barrier, or None (the loop
+    checks q_r and inside itself: the eager engine)."""
 
     F_true: torch.Tensor
     R_tcp: torch.Tensor
@@ -82,6 +83,7 @@ class StepOut:
     tau_sent: torch.Tensor
     tau_applied: torch.Tensor
     rate_clipped: Optional[torch.Tensor]
+    ok: Optional[torch.Tensor] = None
 
 
 class EagerEngine:
@@ -217,10 +219,12 @@ class CompiledEngine:
         estimate = build_force_estimate_module(cfg.sensing, loop.panda, plant, pm)
         deployed = DeployedDoubleLoop(cfg, panda=pm, dt=loop.dt, sensor=sensor, command=command,
                                       force_estimate=estimate)
-        self.module = DemoStepModule(deployed, cfg, loop.scenario.human.cfg.noise_std)
+        self.module = DemoStepModule(deployed, cfg, loop.scenario.human.cfg.noise_std, loop.barrier.lower,
+                                     loop.barrier.upper)
         self.eager_twin = copy.deepcopy(self.module)  # before any compile: the check's reference
         self.compile_s = 0.0
         self.compiled = compile
+        self._warm = False  # compiled and called once: later calls may skip Dynamo's guards (_call)
         self._fn = self.module
         if compile:
             cache = compile_cache_dir() / "inductor"
@@ -229,7 +233,11 @@ class CompiledEngine:
             if not quiet:
                 print(f"engine: compiling the double loop's step with torch.compile (cached in {self.cache}; "
                       f"the first time about a minute)", file=sys.stderr, flush=True)
-            self._fn = torch.compile(self.module, dynamic=False, fullgraph=True, options={"cpp_wrapper": True})
+            # decompose_mm_pass: the 4×4 and 3×7 products of batch 1 (the FK chains, the Jacobians) become pointwise
+            # code fused into the kernels, instead of ~40 calls into ATen's bmm a step
+            self._fn = torch.compile(self.module, dynamic=False, fullgraph=True,
+                                     options={"cpp_wrapper": True,
+                                              "post_grad_fusion_options": {"decompose_mm_pass": {}}})
         # the compiled step's inputs, one tensor each, filled in place: a guard of the compiled code fails (and
         # it recompiles) on another stride, or when two inputs are the same tensor object
         f64 = dict(dtype=torch.float64)
@@ -243,7 +251,7 @@ class CompiledEngine:
         other = copy.copy(self)
         other.module = other._fn = copy.deepcopy(self.eager_twin)
         other._in = {k: v.clone() for k, v in self._in.items()}
-        other.compiled = False
+        other.compiled = other._warm = False
         other.name = "compiled (eager twin)"
         return other
 
@@ -257,6 +265,7 @@ class CompiledEngine:
                 self._call(0, q0, torch.zeros_like(q0), torch.zeros(1, 3, 2, dtype=torch.float64), None)
             gen.set_state(g_state)
             self.compile_s = time.perf_counter() - t0
+            self._warm = True
         self.module.reset()
         self.module.set_law(self.loop.admittance.L)
         for name in ("tau", "loss"):
@@ -283,15 +292,23 @@ class CompiledEngine:
         x["k"].fill_(k)
         x["s"].copy_(s)
         x["h"].fill_(human)
-        return self._fn(x["q"], x["qd"], x["k"], x["s"], x["e"], x["n"], x["tau"], x["loss"], x["h"])
+        if not self._warm:  # the eager twin, or the first call (it compiles: no stance may skip its guards)
+            return self._fn(x["q"], x["qd"], x["k"], x["s"], x["e"], x["n"], x["tau"], x["loss"], x["h"])
+        # Dynamo's guards re-check every buffer and submodule of the module on each call (a fifth of the call);
+        # they cannot fail here: the inputs are the same preallocated tensors every step, the state tensors
+        # are written in place, the grad mode is the loop's (no_grad); a call that would need another graph
+        # raises instead of recompiling (select_engine then runs eager). The first-100-steps check runs
+        # through this same path.
+        with torch.compiler.set_stance("default", skip_guard_eval_unsafe=True):
+            return self._fn(x["q"], x["qd"], x["k"], x["s"], x["e"], x["n"], x["tau"], x["loss"], x["h"])
 
     def step(self, k: int, q: torch.Tensor, qd: torch.Tensor, s: torch.Tensor, explore: Optional[torch.Tensor],
              human: float = 1.0) -> StepOut:
         """Step k (:meth:`EagerEngine.step`'s arguments) through the compiled module."""
         (F_true, x, xd, R, applied, sent, clipped, tau, tau_cmd, F, y, u, x_r, xd_r, q_r, z1, margin, inside, nn_out,
-         _) = self._call(k, q, qd, s, explore, human)
+         _, ok) = self._call(k, q, qd, s, explore, human)
         return StepOut(F_true, R, F, F, x, xd, y, u, x_r, xd_r, q_r, z1, margin, inside, nn_out, tau_cmd, tau, sent,
-                       applied, clipped if self.loop.command is not None else None)
+                       applied, clipped if self.loop.command is not None else None, ok)
 
     def after_plant(self, applied: torch.Tensor) -> None:
         """Keep the applied torque and the plant's losses for the estimate's reading at the next step."""
