@@ -276,7 +276,10 @@ def robot_agnostic_config() -> PandaTrackingConfig:
 def resolve_config(cfg: PandaTrackingConfig, robot, dt: float) -> tuple[PandaTrackingConfig, dict]:
     """A copy of ``cfg`` with every null per-joint value replaced by its model-derived default
     (:func:`torch_hri.inner.defaults.derive_gains` at the control period ``dt``), and a record of what
-    was derived (``{key: values}``). Explicit values must have ``robot.n_dof`` entries.
+    was derived (``{key: values}``). Explicit values must have ``robot.n_dof`` entries. Every
+    controller's gains are then checked on the arm's own linearised loop (:func:`check_gain_stability`):
+    derived gains that fail are scaled down (the record holds the values used), explicit ones only
+    reported; ``derived["stability"]`` is that check's record.
 
     Raises:
         ValueError: a per-joint list of the wrong length (naming the key).
@@ -334,7 +337,71 @@ def resolve_config(cfg: PandaTrackingConfig, robot, dt: float) -> tuple[PandaTra
             fill(st.ablf, "k_b", f"{name}.ablf.k_b", [math.inf] * n, limits)
         fill(st.adaptive_nn, "k", f"{name}.adaptive_nn.k", lambda: gains(mg, cg).k.tolist())
         fill(st.adaptive_nn, "K2", f"{name}.adaptive_nn.K2", lambda: gains(mg, cg).K2.tolist())
+    derived["stability"] = check_gain_stability(cfg, robot, dt, derived)
     return cfg, derived
+
+
+#: the config keys of each controller the stability check covers (torch_hri.inner.stability)
+_STABILITY_KEYS = {"pd": {"K": "pd.K", "D": "pd.D"}, "pid": {"K": "pd.K", "D": "pd.D", "K_I": "pid.K_I"},
+                   "ablf": {"k_i": "{s}.ablf.k_i", "K2": "{s}.ablf.K2"},
+                   "adaptive_nn": {"k": "{s}.adaptive_nn.k", "K2": "{s}.adaptive_nn.K2"}}
+
+
+def check_gain_stability(cfg: PandaTrackingConfig, robot, dt: float, derived: dict) -> dict:
+    """Check the gains of a resolved ``cfg`` on ``robot``'s own linearised closed loop at home and scale the
+    derived ones that fail (:func:`torch_hri.inner.stability.stable_gains`), in place: ``cfg``'s values and
+    ``derived``'s record of them. A controller with a config-set key (a key not in ``derived``; for pid:
+    ``pid.K_I``) is only checked. The loop's lag is ``cfg.sensing``'s: the one-sample command delay and the
+    torque low-pass when on (none when sensing is off); the ABLF is linearised about the eq. 39 bounds at
+    home (with ``bounds: constant`` the joint-limit distances, which the constant bounds never exceed).
+
+    Returns the result.json record ``{"rho_max", "mass_margin", "loop": {...}, "controllers": {name:
+    {rho, rho_light, rho_rule, scale, rho_after, rho_light_after, passed, explicit}}}``, names ``pd``,
+    ``pid``, ``tuned.ablf``, ``tuned.adaptive_nn``, ``paper.ablf``, ``paper.adaptive_nn``.
+    """
+    from torch_hri.inner.defaults import home_bounds
+    from torch_hri.inner.stability import MASS_MARGIN, rho_max_for, stable_gains
+
+    sens = cfg.sensing
+    delay = 1 if sens.enabled and sens.command_delay else 0
+    cutoff = sens.torque_cutoff_hz if sens.enabled else None
+    loop = {"dt_s": dt, "delay_steps": delay, "torque_cutoff_hz": cutoff,
+            "plant": "M(q_home) of the controllers' model with the file's joint damping, zero-order hold"}
+    groups = [(None, ("pd", "pid"))] + [(s, ("ablf", "adaptive_nn")) for s in ("tuned", "paper")]
+    controllers: dict = {}
+    for block, kinds in groups:
+        names = {kind if block is None else f"{block}.{kind}": kind for kind in kinds}
+        keys = {name: {g: k.format(s=block) for g, k in _STABILITY_KEYS[kind].items()} for name, kind in names.items()}
+
+        def value(key: str):
+            obj = cfg
+            *path, leaf = key.split(".")
+            for part in path:
+                obj = getattr(obj, part)
+            return obj, leaf
+
+        gains = {name: {g: getattr(*value(k)) for g, k in ks.items()} for name, ks in keys.items()}
+        own = {name: [k for k in ks.values() if name != "pid" or k == "pid.K_I"] for name, ks in keys.items()}
+        explicit = [name for name, ks in own.items() if any(k not in derived for k in ks)]
+        ka = kb = None
+        pinv = "damped"
+        if block is not None:
+            ab = getattr(cfg, block).ablf
+            ka, kb = home_bounds(robot, ab.bound_margin, ab.continuous_bound)
+            pinv = ab.pinv
+        out, rec = stable_gains(robot, dt, gains, k_a=ka, k_b=kb, explicit=explicit, delay_steps=delay,
+                                cutoff_hz=cutoff, pinv=pinv)
+        for name, ks in keys.items():
+            if rec[name]["explicit"]:
+                continue
+            for g, k in ks.items():
+                if k in derived and (name != "pid" or k == "pid.K_I"):
+                    vals = [float(v) for v in out[name][g].tolist()]
+                    setattr(*value(k), vals)
+                    derived[k] = [float(f"{v:.6g}") for v in vals]
+        controllers.update(rec)
+    return {"rho_max": float(f"{rho_max_for(dt):.6g}"), "mass_margin": MASS_MARGIN, "loop": loop,
+            "controllers": controllers}
 
 
 _REF_CACHE: dict = {}
@@ -771,6 +838,12 @@ def run_experiment(cfg: PandaTrackingConfig, panda, out_arg, overwrite: bool, la
                       "instead of the metrics",
             "t_failed_s": "simulated time t_k = k dt of the step that failed (k steps completed)",
             "error": "of a failed entry: one line, 'ErrorType: cause'",
+            "stability": "robot.derived_defaults.stability: each controller's gains on the arm's own linearised, "
+                         "sampled loop at rest at home (torch_hri.inner.stability): rho the spectral radius, "
+                         "rho_light on a plant mass_margin times as heavy, rho_rule with M(q_home) replaced by its "
+                         "diagonal (what the per-joint rules assume); derived gains with rho or rho_light above "
+                         "rho_max are slowed (stiffness x scale, damping x sqrt(scale); pid: K_I x K_I_scale) to "
+                         "rho_after, rho_light_after; explicit (config-set) gains are only reported",
             "collisions": "contacts (distance < 0) between the arm's bodies at rest at home and at "
                           f"{COLLISION_SAMPLES} samples of q_r along the task, per body pair: max penetration (m) and "
                           "max normal force (N, mj_contactForce); listed whether or not the plant simulates them "

@@ -272,16 +272,19 @@ def robot_inner_config(cfg: HRIDemoConfig, robot: str | Path, config: str | Path
 
 def robot_record(arm, path: str | Path, cfg: HRIDemoConfig, no_meshes: bool, dt: float) -> dict:
     """result.json's ``robot`` record of ``demo --robot``: the file, the arm's joints (arm, held with their
-    modes, continuous), the replaced servos, the torque limits, and which inner gains were derived (values)."""
-    from torch_hri.hri.builders import inner_continuous_bound, inner_gains
+    modes, continuous), the replaced servos, the torque limits, and which inner gains were derived (values;
+    with ``stability``, their check on the arm's own linearised loop, :func:`torch_hri.hri.builders.inner_gains_checked`)."""
+    from torch_hri.hri.builders import inner_continuous_bound, inner_gains_checked
 
     spec = arm.spec
-    k_i, K2 = inner_gains(cfg, arm, dt)
+    k_i, K2, stability = inner_gains_checked(cfg, arm, dt)
     cb = inner_continuous_bound(cfg, arm)
     derived: dict = {}
     for key, v in (("k_i", k_i), ("K2", K2)):
         if getattr(cfg.inner, key) is None:
             derived[f"inner.{key}"] = [float(f"{x:.6g}") for x in v]
+    if derived:  # the derived gains' check on the arm's own linearised loop (torch_hri.inner.stability)
+        derived["stability"] = stability
     if cb is not None and cfg.inner.continuous_bound is None:
         derived["inner.continuous_bound"] = float(f"{cb:.6g}")
     return {"model": str(path), "class": type(arm).__name__, "n_dof": arm.n_dof, "tcp": arm.site,

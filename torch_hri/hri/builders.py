@@ -13,7 +13,7 @@ from ..outer.bellman import greedy_gain
 from .admittance import AdmittanceModel, OPFBAdmittance
 from .config import HRIDemoConfig, resolved_gamma
 
-__all__ = ["build_admittance", "build_inner", "inner_gains", "inner_continuous_bound"]
+__all__ = ["build_admittance", "build_inner", "inner_gains", "inner_gains_checked", "inner_continuous_bound"]
 
 
 def build_admittance(cfg: HRIDemoConfig, batch: int = 1, dtype=torch.float64) -> OPFBAdmittance:
@@ -53,26 +53,52 @@ def inner_continuous_bound(cfg: HRIDemoConfig, panda) -> float | None:
 def inner_gains(cfg: HRIDemoConfig, panda, dt: float = 1e-3) -> tuple[list[float], list[float]]:
     """(k_i, K2) of ``cfg.inner`` for ``panda``'s n joints: the configured lists, or where null the
     model-derived defaults of :func:`torch_hri.inner.defaults.derive_gains` (any arm; on a continuous
-    joint with the barrier's constant bound :func:`inner_continuous_bound`).
+    joint with the barrier's constant bound :func:`inner_continuous_bound`), scaled down where the arm's
+    own linearised loop needs it (:func:`inner_gains_checked`).
 
     Raises:
         ValueError: a configured list without n values (naming the key).
     """
+    k_i, K2, _ = inner_gains_checked(cfg, panda, dt)
+    return k_i, K2
+
+
+def inner_gains_checked(cfg: HRIDemoConfig, panda, dt: float = 1e-3) -> tuple[list[float], list[float], dict]:
+    """:func:`inner_gains` and the record of its stability check: the ABLF's linearised loop on ``panda``'s
+    own M(q_home) (:func:`torch_hri.inner.stability.stable_gains`, the lag of ``cfg.sensing``: the one-sample
+    delay and the torque low-pass when sensing is on, none when off). Derived gains (both keys null) that
+    fail are scaled; a configured key makes the check a report only. The record: ``{"rho_max",
+    "mass_margin", "loop", "controllers": {"ablf": {...}}}`` as :func:`stable_gains` gives it.
+    """
+    from ..inner.defaults import derive_gains, home_bounds
+    from ..inner.stability import MASS_MARGIN, rho_max_for, stable_gains
+
     n = panda.n_dof
     ic = cfg.inner
+    cb = inner_continuous_bound(cfg, panda)
     out = []
+    g = None
     for key in ("k_i", "K2"):
         v = getattr(ic, key)
         if v is None:
-            from ..inner.defaults import derive_gains
-
-            g = derive_gains(panda, dt, bound_margin=ic.bound_margin,
-                             continuous_bound=inner_continuous_bound(cfg, panda))
+            if g is None:
+                g = derive_gains(panda, dt, bound_margin=ic.bound_margin, continuous_bound=cb)
             v = (g.k_i if key == "k_i" else g.K2).tolist()
         elif len(v) != n:
             raise ValueError(f"inner.{key}: expected {n} values (one per joint of the robot), got {len(v)}")
         out.append([float(x) for x in v])
-    return out[0], out[1]
+    sens = cfg.sensing
+    delay = 1 if sens.enabled and sens.command_delay else 0
+    cutoff = sens.torque_cutoff_hz if sens.enabled else None
+    ka, kb = home_bounds(panda, ic.bound_margin, cb)
+    explicit = ["ablf"] if ic.k_i is not None or ic.K2 is not None else []
+    checked, rec = stable_gains(panda, dt, {"ablf": {"k_i": out[0], "K2": out[1]}}, k_a=ka, k_b=kb,
+                                explicit=explicit, delay_steps=delay, cutoff_hz=cutoff, pinv=ic.pinv)
+    if not explicit:
+        out = [checked["ablf"]["k_i"].tolist(), checked["ablf"]["K2"].tolist()]
+    record = {"rho_max": float(f"{rho_max_for(dt):.6g}"), "mass_margin": MASS_MARGIN,
+              "loop": {"dt_s": dt, "delay_steps": delay, "torque_cutoff_hz": cutoff}, "controllers": rec}
+    return out[0], out[1], record
 
 
 def build_inner(cfg: HRIDemoConfig, panda, validate: bool = False, dt: float = 1e-3):

@@ -56,8 +56,18 @@ home pose q_h: the joint inertia m_i = M(q_h)_ii (armature included) and the tor
   (m_i ≥ 0.100); on a wrist without armature (MuJoCo Menagerie's iiwa 14: m_7 = 0.001) the
   unscaled gain made ABLF + NN diverge within 1.1 s while the same ABLF without network held.
 
-Explicit per-joint values in a config always win; a list of the wrong length is an error naming
-the key. The network's input scales come from the task's reference (its joint ranges and peak
+The check on the whole arm (:mod:`torch_hri.inner.stability`): the rules above see each joint's own
+inertia m_i = M_ii, but the joints are coupled through M's off-diagonal terms; a joint whose neighbours
+can turn with it moves less inertia than M_ii (1 / (M⁻¹)_ii, 12 times less on joint 1 of MuJoCo
+Menagerie's Kinova Gen3 at home), and gains sized on M_ii can be unstable. The tracking commands and
+the demo therefore check every controller's derived gains on the arm's own linearised, sampled loop at
+home (M(q_h), the command path's delay and low-pass, a zero-order hold: spectral radius ρ) and slow
+down, by a common factor that keeps each joint's damping ratio, the ones whose ρ exceeds ρ_max
+(:func:`~torch_hri.inner.stability.stable_gains`; the Gen3's derived PD: ρ = 1.39, the per-joint view
+0.96; scaled to stiffness × 0.07). The shipped Panda and UR5e pass unchanged.
+
+Explicit per-joint values in a config always win (the check only reports them); a list of the wrong
+length is an error naming the key. The network's input scales come from the task's reference (its joint ranges and peak
 velocities, :func:`~torch_hri.inner.builtin_controllers.make_compensator`), so they follow the arm too.
 """
 
@@ -67,7 +77,7 @@ import dataclasses
 
 import torch
 
-__all__ = ["GainRules", "DerivedGains", "derive_gains", "derive_continuous_bound", "adaptation_gain_scale",
+__all__ = ["GainRules", "DerivedGains", "derive_gains", "derive_continuous_bound", "home_bounds", "adaptation_gain_scale",
            "scaled_gamma", "M_REF"]
 
 #: kg·m², the joint inertia at and above which the network adapts with the configured gain
@@ -142,18 +152,30 @@ def derive_gains(robot, dt: float, bound_margin: float = 0.05, rules: GainRules 
     lag = 2.5 * dt + 1.0 / (2.0 * torch.pi * r.filter_hz)
     K2 = torch.minimum(r.c2 * tau, m / (4.0 * lag))
     k = torch.full_like(m, r.k_z1)
+    ka, kb = home_bounds(robot, bound_margin, continuous_bound, r)
+    lam = torch.minimum(torch.full_like(m, r.lambda_1), (r.phase / lag) ** 2 * m / K2)
+    k_i = torch.clamp(lam / (ka * kb), max=r.k_z1)
+    return DerivedGains(K=K, D=D, K_I=r.kappa_i * K, K2=K2, k=k, k_i=k_i, inertia=m, torque_limit=tau)
+
+
+def home_bounds(robot, bound_margin: float = 0.05, continuous_bound: float | None = None,
+                rules: GainRules | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """(k_a, k_b): (n,) float64 each, the eq. 39 barrier bounds at rest at home, q_h − (q_min + margin)
+    and (q_max − margin) − q_h (floored at 1e-3 rad); on a continuous joint both are ``continuous_bound``
+    (None: :func:`derive_continuous_bound`). The k_i rule and the stability check
+    (:mod:`torch_hri.inner.stability`) linearise the ABLF about them."""
+    q = robot.q_home.to(torch.float64)
     lo = robot.q_min.to(torch.float64) + bound_margin
     hi = robot.q_max.to(torch.float64) - bound_margin
     ka = (q - lo).clamp_min(1e-3)
     kb = (hi - q).clamp_min(1e-3)
     free = ~(torch.isfinite(lo) & torch.isfinite(hi))  # continuous joints: the constant bound, not +inf
     if bool(free.any()):
-        cb = derive_continuous_bound(robot, bound_margin, r) if continuous_bound is None else float(continuous_bound)
+        cb = (derive_continuous_bound(robot, bound_margin, rules) if continuous_bound is None
+              else float(continuous_bound))
         ka = torch.where(free, torch.full_like(ka, cb), ka)
         kb = torch.where(free, torch.full_like(kb, cb), kb)
-    lam = torch.minimum(torch.full_like(m, r.lambda_1), (r.phase / lag) ** 2 * m / K2)
-    k_i = torch.clamp(lam / (ka * kb), max=r.k_z1)
-    return DerivedGains(K=K, D=D, K_I=r.kappa_i * K, K2=K2, k=k, k_i=k_i, inertia=m, torque_limit=tau)
+    return ka, kb
 
 
 def adaptation_gain_scale(robot, m_ref: float = M_REF) -> torch.Tensor:
