@@ -88,6 +88,9 @@ def test_engine_choice_fallbacks_and_cache_dir(monkeypatch, tmp_path):
         monkeypatch.setenv("TORCH_HRI_ENGINE", value)
         assert default_engine() == want
     assert ENGINES == ("eager", "compiled")
+    monkeypatch.setenv("TORCH_HRI_COMPILED_BACKEND", "jit")
+    with pytest.raises(ValueError, match="backend: expected one of aoti, torch.compile, got 'jit'"):
+        CompiledEngine(loop)
 
 
 @pytest.mark.slow
@@ -109,7 +112,8 @@ def test_demo_cli_compiled_engine_is_checked_and_recorded(tmp_path, monkeypatch,
     assert eng["requested"] == "compiled" and eng["used"] == "compiled" and rc["summary"]["engine"] == "compiled"
     assert eng["check"]["ok"] and eng["check"]["steps"] == 100
     assert eng["check"]["max_abs_dq"] <= 1e-9 and eng["check"]["max_abs_dtau"] <= 1e-6
-    assert eng["compile_s"] > 0 and (tmp_path / "cache" / "inductor").is_dir()
+    assert eng["compile_s"] > 0 and eng["backend"] == "aoti" and eng["cache_dir"] == str(tmp_path / "cache" / "aoti")
+    assert (tmp_path / "cache" / "aoti" / eng["package"]).is_file()
     assert re["engine"]["used"] == "eager" and re["engine"]["check"] is None
     # 2 s of closed loop: round-off of the fused arithmetic stays small (1.6e-5 here: a fit on 1 s of data amplifies
     # it; the 30 s demo's is 1e-10, docs/engine.md); a wrong law, noise stream or switch moves K by percents
@@ -137,3 +141,20 @@ def test_plant_step_with_the_callers_tcp_rotation_is_the_plant_s_own():
         a.step(tau, w, n_steps=2, tcp_rotation=a.kin.fk(sa.q)[1])
     with pytest.raises(ValueError, match="tcp_rotation"):
         a.step(tau, w, tcp_rotation=torch.eye(3, dtype=torch.float64))
+
+
+@pytest.mark.slow
+def test_the_torch_compile_backend_passes_the_same_check(tmp_path, monkeypatch, one_thread):
+    """The other backend (``TORCH_HRI_COMPILED_BACKEND=torch.compile``): Dynamo + Inductor, its first call compiles,
+    the later ones skip the guards; it passes the same 100-step check against the eager twin."""
+    from torch_hri.hri.engine import select_engine
+
+    monkeypatch.setenv("TORCH_HRI_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.delenv("TORCHINDUCTOR_CACHE_DIR", raising=False)
+    monkeypatch.setenv("TORCH_HRI_COMPILED_BACKEND", "torch.compile")
+    loop = DoubleLoop(_cfg("configs/hri_demo.yaml"))
+    rec = select_engine(loop, "compiled", quiet=True)
+    assert rec["used"] == "compiled" and rec["backend"] == "torch.compile" and rec["package"] is None
+    assert rec["check"]["ok"] and rec["check"]["max_abs_dq"] <= 1e-9 and rec["check"]["max_abs_dtau"] <= 1e-6
+    res = loop.run(max_steps=200)  # past the check, on the guard-free path
+    assert res.timing["steps"] == 200 and res.timing["engine"] == "compiled"

@@ -49,8 +49,8 @@ class DemoStepModule(nn.Module):
         q_lower, q_upper: (7,) the joint limits shrunk by ``inner.bound_margin`` that the joint reference must stay
             strictly inside (the loop's barrier limits, ``DoubleLoop.barrier.lower`` / ``upper``).
 
-    ``forward(q, qd, k, s, explore, noise, tau_prev, losses_prev, human)`` (human (): the factor on the human's
-    force, 1 a person holds the TCP, 0 nobody) returns the tuple of :data:`STEP_OUTPUTS`:
+    ``forward(q, qd, k, s, explore, noise, tau_prev, losses_prev, human, L_u, L_y)`` (human (): the factor on the
+    human's force, 1 a person holds the TCP, 0 nobody; L_u, L_y: the law's blocks, :meth:`law_inputs`) returns the tuple of :data:`STEP_OUTPUTS`:
     F_true, x, ẋ (1, 3) and the TCP's orientation (1, 3, 3) of the world, then what :meth:`DeployedDoubleLoop.loop_step` returns,
     then ``ok`` () bool: q_lower < q_r < q_upper on every joint and z1 inside the barrier (the loop's two per-step
     checks folded into the compiled graph, so that the loop reads one flag a step instead of six small ops).
@@ -76,6 +76,13 @@ class DemoStepModule(nn.Module):
         self.xd_prev.zero_()
 
     @torch.jit.unused
+    def law_inputs(self, L: Tensor) -> Tuple[Tensor, Tensor]:
+        """(L_u, L_y): the law (3, 1, 4N − 1) split into the two inputs of :meth:`forward`, in the policy's dtype."""
+        policy = self.loop.outer.policy
+        m = policy.L_u.shape[-1]
+        return L[..., :m].to(policy.L_u.dtype).clone(), L[..., m:].to(policy.L_y.dtype).clone()
+
+    @torch.jit.unused
     def set_law(self, L: Tensor) -> None:
         """The interaction law (3, 1, 4N − 1) of the outer loop, from the next outer sample on (in place)."""
         policy = self.loop.outer.policy
@@ -84,13 +91,24 @@ class DemoStepModule(nn.Module):
         policy.L_y.copy_(L[..., m:].to(policy.L_y.dtype))
 
     def forward(self, q: Tensor, qd: Tensor, k: Tensor, s: Tensor, explore: Tensor, noise: Tensor,
-                tau_prev: Tensor, losses_prev: Tensor, human: Tensor) -> Tuple[Tensor, ...]:
-        """One step (class docstring); every rebound state tensor is written back in place (a compiled graph
-        keeps in-place buffer updates), and the outputs are copies."""
+                tau_prev: Tensor, losses_prev: Tensor, human: Tensor, L_u: Tensor, L_y: Tensor) -> Tuple[Tensor, ...]:
+        """One step (class docstring) under the law (L_u, L_y) (the policy's (3, 1, m) and (3, 1, 4N − 1 − m)
+        blocks, copied into its buffers first: an input, so that no compiler takes the law for a constant); every
+        rebound state tensor is written back in place (a compiled graph keeps in-place buffer updates), and the
+        outputs are fresh tensors."""
+        policy = self.loop.outer.policy
+        policy.L_u.copy_(L_u)
+        policy.L_y.copy_(L_y)
         commit = self.loop._commit
         snap = commit.snapshot()
+        # the outputs as arithmetic on an input, not clones: AOTInductor drops a clone of a state buffer and hands
+        # back the buffer itself, which the commit below then overwrites (x_r, ẋ_r and q_r came back as the
+        # values after the step). v + 0·h (h finite) and v | (h ≠ h) equal v bit for bit, as fresh tensors.
+        zero = human * 0.0
+        no = human != human
         with self.panda.shared_frames():
-            out = tuple(v.clone() for v in self._step(q, qd, k, s, explore, noise, tau_prev, losses_prev, human))
+            out = tuple(torch.logical_or(v, no) if v.dtype == torch.bool else v + zero
+                        for v in self._step(q, qd, k, s, explore, noise, tau_prev, losses_prev, human))
         commit.commit(snap)
         return out
 

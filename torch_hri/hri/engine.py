@@ -38,11 +38,18 @@ from .reference import CartesianReference
 if TYPE_CHECKING:
     from .double_loop import DoubleLoop
 
-__all__ = ["ENGINES", "StepOut", "EagerEngine", "CompiledEngine", "compile_cache_dir", "compiled_engine_refusal",
+__all__ = ["ENGINES", "COMPILED_BACKENDS", "StepOut", "EagerEngine", "CompiledEngine", "compile_cache_dir", "compiled_engine_refusal",
            "default_engine", "select_engine", "CHECK_STEPS", "CHECK_TOL_Q", "CHECK_TOL_TAU"]
 
 #: what ``--engine`` accepts
 ENGINES = ("eager", "compiled")
+#: how the compiled engine compiles its module: AOTInductor (``torch.export`` + ``aoti_compile_and_package``: one
+#: C++ call a step, no Python between the kernels) or ``torch.compile`` (Dynamo + Inductor with its C++ wrapper);
+#: ``$TORCH_HRI_COMPILED_BACKEND`` chooses, AOTInductor by default (the faster here: docs/engine.md)
+COMPILED_BACKENDS = ("aoti", "torch.compile")
+#: the Inductor options of both backends: the batch-1 matrix products (FK chains, Jacobians) decomposed into
+#: pointwise code fused into the kernels, instead of ~40 calls into ATen's bmm a step
+INDUCTOR_OPTIONS = {"post_grad_fusion_options": {"decompose_mm_pass": {}}}
 #: the compiled step is checked against eager over this many inner steps (100 ms at 1 kHz) ...
 CHECK_STEPS = 100
 #: ... within these bounds on the plant's joint angles [rad] and the applied torque [N·m]
@@ -198,11 +205,21 @@ class CompiledEngine:
             :func:`compiled_engine_refusal` first).
         compile: False keeps the module eager (the twin the check compares with, and tests).
         quiet: no message while compiling.
+        backend: one of :data:`COMPILED_BACKENDS`; None: ``$TORCH_HRI_COMPILED_BACKEND``, else ``aoti``.
+
+    With ``aoti`` the package is built once per module (keyed on the exported graph's code, every constant's value,
+    torch's version and the options) into ``compile_cache_dir()/aoti/`` and loaded with the module's own parameters
+    and buffers as its constants (``user_managed``): the compiled step reads and writes the module's state tensors in
+    place, so :meth:`start`'s reset, the law and the network's weights are the module's as with the eager twin.
     """
 
     name = "compiled"
 
-    def __init__(self, loop: "DoubleLoop", compile: bool = True, quiet: bool = False) -> None:
+    def __init__(self, loop: "DoubleLoop", compile: bool = True, quiet: bool = False,
+                 backend: Optional[str] = None) -> None:
+        backend = backend if backend is not None else (os.environ.get("TORCH_HRI_COMPILED_BACKEND", "").strip() or "aoti")
+        if backend not in COMPILED_BACKENDS:
+            raise ValueError(f"backend: expected one of {', '.join(COMPILED_BACKENDS)}, got {backend!r}")
         why = compiled_engine_refusal(loop)
         if why is not None:
             raise ValueError(f"engine: {why}")
@@ -224,20 +241,19 @@ class CompiledEngine:
         self.eager_twin = copy.deepcopy(self.module)  # before any compile: the check's reference
         self.compile_s = 0.0
         self.compiled = compile
-        self._warm = False  # compiled and called once: later calls may skip Dynamo's guards (_call)
+        self.backend = backend if compile else None
+        self.quiet = quiet
+        self.package: Optional[Path] = None  # the AOTInductor package used (aoti)
+        self._warm = False  # compiled and called once: later torch.compile calls may skip Dynamo's guards (_call)
         self._fn = self.module
+        self.cache = compile_cache_dir() / ("aoti" if backend == "aoti" else "inductor")
         if compile:
             cache = compile_cache_dir() / "inductor"
             os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", str(cache))
-            self.cache = Path(os.environ["TORCHINDUCTOR_CACHE_DIR"])
-            if not quiet:
-                print(f"engine: compiling the double loop's step with torch.compile (cached in {self.cache}; "
-                      f"the first time about a minute)", file=sys.stderr, flush=True)
-            # decompose_mm_pass: the 4×4 and 3×7 products of batch 1 (the FK chains, the Jacobians) become pointwise
-            # code fused into the kernels, instead of ~40 calls into ATen's bmm a step
-            self._fn = torch.compile(self.module, dynamic=False, fullgraph=True,
-                                     options={"cpp_wrapper": True,
-                                              "post_grad_fusion_options": {"decompose_mm_pass": {}}})
+            if backend == "torch.compile":
+                self.cache = Path(os.environ["TORCHINDUCTOR_CACHE_DIR"])
+                self._fn = torch.compile(self.module, dynamic=False, fullgraph=True,
+                                         options={"cpp_wrapper": True, **INDUCTOR_OPTIONS})
         # the compiled step's inputs, one tensor each, filled in place: a guard of the compiled code fails (and
         # it recompiles) on another stride, or when two inputs are the same tensor object
         f64 = dict(dtype=torch.float64)
@@ -245,6 +261,7 @@ class CompiledEngine:
                     "k": torch.zeros((), dtype=torch.int64), "s": torch.zeros(1, 3, 2, **f64),
                     "e": torch.zeros(1, 3, **f64), "n": torch.zeros(1, 3, **f64),
                     "tau": torch.zeros(1, 7, **f64), "loss": torch.zeros(1, 7, **f64), "h": torch.ones((), **f64)}
+        self._in["L_u"], self._in["L_y"] = self.module.law_inputs(loop.admittance.L)
 
     def twin(self) -> "CompiledEngine":
         """An engine on the uncompiled twin of this module (same numbers up to the compiler's round-off)."""
@@ -252,6 +269,7 @@ class CompiledEngine:
         other.module = other._fn = copy.deepcopy(self.eager_twin)
         other._in = {k: v.clone() for k, v in self._in.items()}
         other.compiled = other._warm = False
+        other.backend, other.package = None, None
         other.name = "compiled (eager twin)"
         return other
 
@@ -259,22 +277,76 @@ class CompiledEngine:
         """At t = 0: compile on the first call (outside the timed loop), then every state of the module reset and the loop's current law loaded."""
         if self.compiled and self.compile_s == 0.0:  # compile now (the first call), outside the timed loop
             t0 = time.perf_counter()
-            gen = self.loop.scenario.generator
-            g_state = gen.get_state()  # the warm-up call draws the human's noise: the run must not lose that draw
-            with torch.no_grad():
-                self._call(0, q0, torch.zeros_like(q0), torch.zeros(1, 3, 2, dtype=torch.float64), None)
-            gen.set_state(g_state)
+            if self.backend == "aoti":
+                self._fn = self._load_aoti(q0)
+            else:
+                if not self.quiet:
+                    print(f"engine: compiling the double loop's step with torch.compile (cached in {self.cache}; "
+                          f"the first time about a minute)", file=sys.stderr, flush=True)
+                gen = self.loop.scenario.generator
+                g_state = gen.get_state()  # the warm-up call draws the human's noise: the run must not lose it
+                with torch.no_grad():
+                    self._call(0, q0, torch.zeros_like(q0), torch.zeros(1, 3, 2, dtype=torch.float64), None)
+                gen.set_state(g_state)
             self.compile_s = time.perf_counter() - t0
             self._warm = True
         self.module.reset()
-        self.module.set_law(self.loop.admittance.L)
+        self.set_law(self.loop.admittance.L)
         for name in ("tau", "loss"):
             self._in[name].zero_()
+
+    def _inputs(self) -> tuple:
+        x = self._in
+        return (x["q"], x["qd"], x["k"], x["s"], x["e"], x["n"], x["tau"], x["loss"], x["h"], x["L_u"], x["L_y"])
+
+    def _load_aoti(self, q0: torch.Tensor):
+        """The module as an AOTInductor program: built into the cache (atomically) unless there already, loaded with
+        the module's parameters and buffers as its user-managed constants. Raises on an export or compile failure
+        (select_engine then runs eager)."""
+        import hashlib
+
+        self.module.reset()
+        self.module.set_law(self.loop.admittance.L)
+        self._in["q"].copy_(q0)
+        ep = torch.export.export(self.module, self._inputs())
+        state = dict(self.module.named_parameters(remove_duplicate=False))
+        state.update(self.module.named_buffers(remove_duplicate=False))
+        h = hashlib.sha256()
+        h.update(f"{torch.__version__}|{INDUCTOR_OPTIONS}|".encode())
+        h.update(ep.graph_module.code.encode())
+        for name in sorted(state):  # values too: whatever Inductor folds into the code is keyed on
+            t = state[name].detach().cpu().contiguous()
+            h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
+            h.update(t.numpy().tobytes() if t.dtype != torch.bool else t.to(torch.uint8).numpy().tobytes())
+        self.cache.mkdir(parents=True, exist_ok=True)
+        path = self.cache / f"step-{h.hexdigest()[:32]}.pt2"
+        if not path.is_file():
+            if not self.quiet:
+                print(f"engine: compiling the double loop's step with AOTInductor into {path} (once; about two "
+                      f"minutes on two cores)", file=sys.stderr, flush=True)
+            tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.pt2")
+            try:
+                torch._inductor.aoti_compile_and_package(ep, package_path=str(tmp), inductor_configs=INDUCTOR_OPTIONS)
+                os.replace(tmp, path)
+            finally:
+                if tmp.exists():
+                    tmp.unlink()
+        program = torch._inductor.aoti_load_package(str(path))
+        fqns = program.get_constant_fqns()
+        missing = [f for f in fqns if f not in state]
+        if missing:
+            raise RuntimeError(f"the AOTInductor program {path.name} wants constants the module lacks: {missing[:3]}")
+        program.load_constants({f: state[f] for f in fqns}, check_full_update=True, user_managed=True)
+        self.package = path
+        return program
 
     def set_law(self, L: torch.Tensor) -> None:
         """The law (3, 1, 4N − 1) from the next outer sample on, in the module and in the loop's admittance."""
         self.loop.admittance.set_law(L)  # the loop's record of the law (checkpoint, replays)
         self.module.set_law(L)
+        L_u, L_y = self.module.law_inputs(L)
+        self._in["L_u"].copy_(L_u)
+        self._in["L_y"].copy_(L_y)
 
     def new_episode(self) -> None:
         """Nothing: the module clears its windows at a segment boundary itself (from k)."""
@@ -292,15 +364,17 @@ class CompiledEngine:
         x["k"].fill_(k)
         x["s"].copy_(s)
         x["h"].fill_(human)
-        if not self._warm:  # the eager twin, or the first call (it compiles: no stance may skip its guards)
-            return self._fn(x["q"], x["qd"], x["k"], x["s"], x["e"], x["n"], x["tau"], x["loss"], x["h"])
+        if not self._warm or self.backend != "torch.compile":
+            # the eager twin, the AOTInductor program, or torch.compile's first call (it compiles: no stance may
+            # skip its guards)
+            return self._fn(*self._inputs())
         # Dynamo's guards re-check every buffer and submodule of the module on each call (a fifth of the call);
         # they cannot fail here: the inputs are the same preallocated tensors every step, the state tensors
         # are written in place, the grad mode is the loop's (no_grad); a call that would need another graph
         # raises instead of recompiling (select_engine then runs eager). The first-100-steps check runs
         # through this same path.
         with torch.compiler.set_stance("default", skip_guard_eval_unsafe=True):
-            return self._fn(x["q"], x["qd"], x["k"], x["s"], x["e"], x["n"], x["tau"], x["loss"], x["h"])
+            return self._fn(*self._inputs())
 
     def step(self, k: int, q: torch.Tensor, qd: torch.Tensor, s: torch.Tensor, explore: Optional[torch.Tensor],
              human: float = 1.0) -> StepOut:
@@ -341,13 +415,15 @@ def select_engine(loop: "DoubleLoop", name: str, quiet: bool = False) -> dict:
     """Put engine ``name`` on ``loop`` and, for ``compiled``, compile it and check it against its eager twin over the
     first :data:`CHECK_STEPS` steps (:meth:`DoubleLoop.engine_check`); a compiled step that fails the check is not
     used: the loop runs eager and the record says why. Prints one line per event unless ``quiet``. Returns what
-    result.json keeps under ``engine``: ``{"requested", "used", "note", "compile_s", "cache_dir", "check"}``."""
+    result.json keeps under ``engine``: ``{"requested", "used", "note", "compile_s", "cache_dir", "check", "backend",
+    "package"}`` (backend: one of :data:`COMPILED_BACKENDS`; package: the AOTInductor package's file name in
+    cache_dir)."""
     say = (lambda line: None) if quiet else (lambda line: print(line, file=sys.stderr, flush=True))  # noqa: E731
     note = loop.use_engine(name, quiet=quiet)
     if note is not None:
         say(f"engine: {note}")
     rec = {"requested": name, "used": loop.engine.name, "note": note, "compile_s": None, "cache_dir": None,
-           "check": None}
+           "check": None, "backend": None, "package": None}
     if isinstance(loop.engine, CompiledEngine):
         eng = loop.engine
         try:
@@ -358,9 +434,10 @@ def select_engine(loop: "DoubleLoop", name: str, quiet: bool = False) -> dict:
             say(f"engine: {why}")
             rec.update(used="eager", note=why)
             return rec
-        rec.update(compile_s=eng.compile_s, cache_dir=str(eng.cache), check=check)
+        rec.update(compile_s=eng.compile_s, cache_dir=str(eng.cache), check=check, backend=eng.backend,
+                   package=None if eng.package is None else eng.package.name)
         verdict = "ok" if check["ok"] else "FAILED"
-        say(f"engine: compiled in {eng.compile_s:.1f} s; against eager over the first {check['steps']} steps: max |Δq| "
+        say(f"engine: compiled ({eng.backend}) in {eng.compile_s:.1f} s; against eager over the first {check['steps']} steps: max |Δq| "
             f"{check['max_abs_dq']:.2g} rad, max |Δτ| {check['max_abs_dtau']:.2g} N·m ({verdict}; bounds "
             f"{CHECK_TOL_Q:g} rad, {CHECK_TOL_TAU:g} N·m)")
         if not check["ok"]:
