@@ -139,7 +139,9 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
             entry[e]["x_mj_step"] = per_step_us / mj_us
             entry[e]["K"] = r["K"].tolist() if r["K"] is not None else None
             used = r["engine"]["used"]  # a compiled run that fell back is labelled what it ran
-            rows.append(f"| {vname} | {used if used == e else f'{used} (asked {e})'} | {per_step_us:.0f} | {per_step_us / mj_us:.0f}× | {r['step_us']['p50']:.0f} | "
+            if used == "compiled" and r["engine"].get("backend"):
+                used = f"compiled ({r['engine']['backend']})"
+            rows.append(f"| {vname} | {used if used.startswith(e) else f'{used} (asked {e})'} | {per_step_us:.0f} | {per_step_us / mj_us:.0f}× | {r['step_us']['p50']:.0f} | "
                         f"{r['step_us']['p99']:.0f} | {r['realtime_factor']:.2f} |")
         if "eager" in runs and "compiled" in runs and runs["compiled"]["engine"]["used"] == "compiled":
             entry["compiled_vs_eager"] = compare(runs["eager"], runs["compiled"])

@@ -25,9 +25,11 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import hashlib
 import os
 import sys
 import time
+import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING, Optional
 
@@ -303,11 +305,14 @@ class CompiledEngine:
         """The module as an AOTInductor program: built into the cache (atomically) unless there already, loaded with
         the module's parameters and buffers as its user-managed constants. Raises on an export or compile failure
         (select_engine then runs eager)."""
-        import hashlib
-
         self.module.reset()
         self.module.set_law(self.loop.admittance.L)
         self._in["q"].copy_(q0)
+        with warnings.catch_warnings():  # torch's own pytree deprecation notice inside export and the packager
+            warnings.filterwarnings("ignore", message=r".*LeafSpec.*", category=FutureWarning)
+            return self._build_aoti()
+
+    def _build_aoti(self):
         ep = torch.export.export(self.module, self._inputs())
         state = dict(self.module.named_parameters(remove_duplicate=False))
         state.update(self.module.named_buffers(remove_duplicate=False))
