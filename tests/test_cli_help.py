@@ -37,14 +37,16 @@ def _config_classes() -> dict[tuple[str, ...], type]:
     return {("demo",): HRIDemoConfig, ("demo", "bench"): HRIDemoConfig, ("opfb", "train"): OPFBConfig, ("opfb", "noise"): OPFBConfig,
             ("inner", "train"): InnerTrainConfig, ("inner", "eval"): InnerLoopConfig,
             ("panda", "tracking"): PandaTrackingConfig, ("panda", "trials"): PandaTrackingConfig,
-            ("tracking",): PandaTrackingConfig, ("warmstart",): WarmstartConfig,
+            ("tracking",): PandaTrackingConfig, ("tracking", "menagerie"): PandaTrackingConfig,
+            ("warmstart",): WarmstartConfig,
             ("generalization",): GeneralizationConfig, ("export",): HRIDemoConfig, ("sweep",): SweepConfig}
 
 
 #: commands without a config (their flags are plain argparse options)
 NO_CONFIG = {("opfb", "eval"), ("opfb", "bench"), ("inner", "bench"), ("panda", "bench"), ("deploy", "bench")}
 #: arguments a command requires besides --out
-REQUIRED = {("tracking",): ["--robot", "assets/ur5e.xml"], ("sweep",): ["--config", "configs/sweep_demo_impedance.yaml"]}
+REQUIRED = {("tracking",): ["--robot", "assets/ur5e.xml"], ("tracking", "menagerie"): ["tests/data"],
+            ("sweep",): ["--config", "configs/sweep_demo_impedance.yaml"]}
 #: the shipped config a bare run loads, as the command's docs say (docs/hri_demo.md, deploy.md, panda.md, ...)
 DOCUMENTED_DEFAULT = {("demo",): "configs/hri_demo.yaml", ("export",): "configs/hri_demo.yaml",
                       ("panda", "tracking"): "configs/panda_tracking.yaml",

@@ -20,6 +20,9 @@ panda_trials      randomized Panda trials                     ``torch-hri panda 
 panda_bench       Panda closed-loop benchmark                 ``torch-hri panda bench``
 warmstart         offline RBF warm start                      ``torch-hri warmstart``
 generalization    networks on held-out motion                 ``torch-hri generalization``
+tracking          Table II on any arm from its model file     ``torch-hri tracking``
+menagerie         the any-arm table over a Menagerie checkout ``torch-hri tracking menagerie``
+engine_bench      the demo's loop, both engines, vs mj_step   ``torch-hri demo bench``
 ================  ==========================================  ===============================
 
 Modules are imported on demand (``torch_hri.experiments.panda_tracking``); importing the package

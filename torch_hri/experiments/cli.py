@@ -5,6 +5,7 @@
     torch-hri inner train|eval|bench ...     (python -m train.inner_loop, eval.inner_loop, eval.bench_inner)
     torch-hri panda tracking|trials|bench    (python -m eval.panda_tracking, eval.panda_trials, eval.bench_panda)
     torch-hri tracking --robot FILE.xml      (python -m eval.tracking)
+    torch-hri tracking menagerie CHECKOUT --out DIR   (python -m eval.menagerie_arms)
     torch-hri warmstart ...                  (python -m train.rbf_warmstart)
     torch-hri generalization ...             (python -m eval.panda_generalization)
     torch-hri export --out DIR [--check CSV] (python -m eval.export)
@@ -42,6 +43,8 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str, str]] = {
     ("panda", "trials"): ("panda_trials", "eval.panda_trials", "randomized Panda trials (resumable)"),
     ("panda", "bench"): ("panda_bench", "eval.bench_panda", "Panda closed-loop and control-step benchmark"),
     ("tracking",): ("tracking", "eval.tracking", "Table II comparison on any arm file (--robot FILE.xml)"),
+    ("tracking", "menagerie"): ("menagerie", "eval.menagerie_arms",
+                                "the tracking table over every arm of a MuJoCo Menagerie checkout"),
     ("warmstart",): ("warmstart", "train.rbf_warmstart", "offline warm start of the Panda RBF networks"),
     ("generalization",): ("generalization", "eval.panda_generalization", "RBF networks on held-out motion"),
     ("export",): ("export", "eval.export", "export the double loop for C++ deployment, check a C++ run"),
