@@ -89,8 +89,10 @@ def test_engine_choice_fallbacks_and_cache_dir(monkeypatch, tmp_path):
         assert default_engine() == want
     assert ENGINES == ("eager", "compiled")
     monkeypatch.setenv("TORCH_HRI_COMPILED_BACKEND", "jit")
-    with pytest.raises(ValueError, match="backend: expected one of aoti, torch.compile, got 'jit'"):
+    with pytest.raises(ValueError, match="TORCH_HRI_COMPILED_BACKEND: expected one of aoti, torch.compile, got 'jit'"):
         CompiledEngine(loop)
+    with pytest.raises(ValueError, match="backend: expected one of aoti, torch.compile, got 'fast'"):
+        CompiledEngine(loop, backend="fast")
 
 
 @pytest.mark.slow
@@ -158,3 +160,58 @@ def test_the_torch_compile_backend_passes_the_same_check(tmp_path, monkeypatch, 
     assert rec["check"]["ok"] and rec["check"]["max_abs_dq"] <= 1e-9 and rec["check"]["max_abs_dtau"] <= 1e-6
     res = loop.run(max_steps=200)  # past the check, on the guard-free path
     assert res.timing["steps"] == 200 and res.timing["engine"] == "compiled"
+
+
+@pytest.mark.slow
+def test_the_aoti_program_copies_rebuilds_and_heals_its_cache(tmp_path, monkeypatch, one_thread):
+    """One AOTInductor build (into a scratch cache), then: a deep copy drives its own tensors, not the original's; an
+    edit to a tensor the program folded into its code is detected at the next start (a rebuild is asked for); a
+    truncated package in the cache is removed and built again instead of turning the engine off."""
+    import copy
+    import shutil
+
+    monkeypatch.setenv("TORCH_HRI_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.delenv("TORCHINDUCTOR_CACHE_DIR", raising=False)
+    monkeypatch.setenv("TORCH_HRI_COMPILED_BACKEND", "aoti")
+    loop = DoubleLoop(_cfg("configs/hri_demo.yaml"))
+    eng = CompiledEngine(loop, quiet=True)
+    eng.prepare()
+    assert eng.package is not None and eng.package.is_file() and eng._live
+    W = eng._compensator().W
+    W0 = W.clone()
+    # the copy's steps move the copy's weights only
+    other = copy.deepcopy(eng)
+    q0 = loop.panda.q_home[None].to(torch.float64)
+    s0 = torch.zeros(1, 3, 2, dtype=torch.float64)
+    s0[0, :, 0] = 0.02
+    with torch.no_grad():
+        other.start(q0)
+        for k in range(30):
+            other._call(k, q0, torch.zeros_like(q0), s0, torch.zeros(3, dtype=torch.float64) if k % 10 == 0 else None)
+    assert torch.equal(W, W0) and not torch.equal(other._compensator().W, W0)
+    # a folded tensor edited: start() asks for the program again
+    calls = []
+    monkeypatch.setattr(eng, "_load_aoti", lambda q: calls.append(1) or eng._fn)
+    with torch.no_grad():
+        eng.start(q0)
+        assert calls == []
+        gain = dict(eng.module.named_parameters())["loop.controller.inner.inner.log_K2"]
+        gain.add_(0.01)
+        eng.start(q0)
+    assert calls == [1]
+    # a truncated cache file: removed and built again (the build here copies the good package back)
+    good = tmp_path / "good.pt2"
+    shutil.copy(eng.package, good)
+    eng.package.write_bytes(eng.package.read_bytes()[:1000])
+    fresh = CompiledEngine(DoubleLoop(_cfg("configs/hri_demo.yaml")), quiet=True)
+    built = []
+
+    def rebuild(ep, path):
+        if not path.is_file():
+            built.append(path.name)
+            shutil.copy(good, path)
+
+    monkeypatch.setattr(fresh, "_build_package", rebuild)
+    monkeypatch.setattr(fresh, "_package_key", lambda ep: eng.package.stem[len("step-"):])  # the same cache entry
+    fresh.prepare()
+    assert built == [eng.package.name] and fresh.package == eng.package

@@ -103,11 +103,12 @@ class DemoStepModule(nn.Module):
         snap = commit.snapshot()
         # the outputs as arithmetic on an input, not clones: AOTInductor drops a clone of a state buffer and hands
         # back the buffer itself, which the commit below then overwrites (x_r, ẋ_r and q_r came back as the
-        # values after the step). v + 0·h (h finite) and v | (h ≠ h) equal v bit for bit, as fresh tensors.
-        zero = human * 0.0
+        # values after the step). v · (0·h + 1) (h finite) and v | (h ≠ h) equal v bit for bit (−0.0 included),
+        # as fresh tensors.
+        one = human * 0.0 + 1.0
         no = human != human
         with self.panda.shared_frames():
-            out = tuple(torch.logical_or(v, no) if v.dtype == torch.bool else v + zero
+            out = tuple(torch.logical_or(v, no) if v.dtype == torch.bool else v * one
                         for v in self._step(q, qd, k, s, explore, noise, tau_prev, losses_prev, human))
         commit.commit(snap)
         return out

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import torch
 
@@ -96,6 +97,14 @@ def inner_gains_checked(cfg: HRIDemoConfig, panda, dt: float = 1e-3) -> tuple[li
                                 explicit=explicit, delay_steps=delay, cutoff_hz=cutoff, pinv=ic.pinv)
     if not explicit:
         out = [checked["ablf"]["k_i"].tolist(), checked["ablf"]["K2"].tolist()]
+    r = rec.get("ablf", {})
+    if r and (r.get("scale", 1.0) != 1.0 or not r.get("passed", True)):
+        # a default run whose derived gains changed (or still fail) says so, once per call site
+        warnings.warn(f"inner.k_i / inner.K2: the ABLF gains {'derived' if not explicit else 'configured'} for "
+                      f"this arm give spectral radius {r.get('rho', float('nan')):.4g} on its linearised loop; "
+                      + (f"scaled by {r.get('scale'):.3g} to {r.get('rho_after', float('nan')):.4g}" if not explicit
+                         else "kept as configured") + ("" if r.get("passed", True) else " (still failing the check)"),
+                      stacklevel=2)
     record = {"rho_max": float(f"{rho_max_for(dt):.6g}"), "mass_margin": MASS_MARGIN,
               "loop": {"dt_s": dt, "delay_steps": delay, "torque_cutoff_hz": cutoff}, "controllers": rec}
     return out[0], out[1], record

@@ -168,13 +168,15 @@ class DoubleLoop:
             return None
         n = min(int(steps), self.schedule.n_collect)
         traces = []
-        for e in (eng.twin(), eng):
+        try:
+            for e in (eng.twin(), eng):
+                self.scenario = DemoScenario(self.cfg, self.dt)
+                tr: dict = {}
+                if n > 0:
+                    self.run(engine=e, max_steps=n, trace=tr)
+                traces.append(tr)
+        finally:  # a fresh scenario (noise stream from its seed) for the run that follows, whatever happened here
             self.scenario = DemoScenario(self.cfg, self.dt)
-            tr: dict = {}
-            if n > 0:
-                self.run(engine=e, max_steps=n, trace=tr)
-            traces.append(tr)
-        self.scenario = DemoScenario(self.cfg, self.dt)
         dq = float((traces[0]["q"] - traces[1]["q"]).abs().max()) if n > 0 else 0.0
         dtau = float((traces[0]["tau"] - traces[1]["tau"]).abs().max()) if n > 0 else 0.0
         return {"steps": n, "max_abs_dq": dq, "max_abs_dtau": dtau, "tol_q": CHECK_TOL_Q, "tol_tau": CHECK_TOL_TAU,

@@ -10,9 +10,9 @@ saturation, the command path and the adaptation) is one call of an engine's ``st
   the contract controller, ...) called one after the other: about 450 small tensor ops through Python,
   2–3 ms a step on one core. Every feature of the demo runs on it (any arm, the force-bias calibration).
 - :class:`CompiledEngine`: the same step as one :class:`~torch_hri.deploy.engine.DemoStepModule` (the modules
-  ``torch_hri.deploy`` exports, checked against these objects in the tests) compiled by ``torch.compile``
-  (Inductor, C++ wrapper): the ops fused into a few C++ loops, about ten times faster. The Panda only; the
-  compiled code is cached on disk (:func:`compile_cache_dir`). Before the run it is checked against its eager
+  ``torch_hri.deploy`` exports, checked against these objects in the tests) compiled ahead of time by AOTInductor
+  (or ``torch.compile``, :data:`COMPILED_BACKENDS`): the ops fused into a few C++ loops, one call a step, about
+  thirteen times faster than eager. The Panda only; the compiled code is cached on disk (:func:`compile_cache_dir`). Before the run it is checked against its eager
   twin over the first :data:`CHECK_STEPS` steps of the closed loop (:meth:`DoubleLoop.engine_check
   <torch_hri.hri.double_loop.DoubleLoop.engine_check>`), within :data:`CHECK_TOL_Q` rad and
   :data:`CHECK_TOL_TAU` N·m.
@@ -209,19 +209,23 @@ class CompiledEngine:
         quiet: no message while compiling.
         backend: one of :data:`COMPILED_BACKENDS`; None: ``$TORCH_HRI_COMPILED_BACKEND``, else ``aoti``.
 
-    With ``aoti`` the package is built once per module (keyed on the exported graph's code, every constant's value,
-    torch's version and the options) into ``compile_cache_dir()/aoti/`` and loaded with the module's own parameters
-    and buffers as its constants (``user_managed``): the compiled step reads and writes the module's state tensors in
-    place, so :meth:`start`'s reset, the law and the network's weights are the module's as with the eager twin.
+    With ``aoti`` the package is built once per module into ``compile_cache_dir()/aoti/`` (keyed by
+    :meth:`_package_key`) and loaded with the module's *live* tensors as its constants (``user_managed``): the ones the
+    step writes (its state, the network's weights, the law's buffers) and a few it reads. The compiled step reads and
+    writes those in place, so :meth:`start`'s reset, the law and the network's weights are the module's as with the
+    eager twin. Every other tensor (the gains, the parameters, the models' constants) was folded into the program's
+    code at the build: :meth:`start` checks a digest of them and rebuilds when one was edited since.
     """
 
     name = "compiled"
 
     def __init__(self, loop: "DoubleLoop", compile: bool = True, quiet: bool = False,
                  backend: Optional[str] = None) -> None:
-        backend = backend if backend is not None else (os.environ.get("TORCH_HRI_COMPILED_BACKEND", "").strip() or "aoti")
+        what = "backend"
+        if backend is None:
+            backend, what = os.environ.get("TORCH_HRI_COMPILED_BACKEND", "").strip() or "aoti", "TORCH_HRI_COMPILED_BACKEND"
         if backend not in COMPILED_BACKENDS:
-            raise ValueError(f"backend: expected one of {', '.join(COMPILED_BACKENDS)}, got {backend!r}")
+            raise ValueError(f"{what}: expected one of {', '.join(COMPILED_BACKENDS)}, got {backend!r}")
         why = compiled_engine_refusal(loop)
         if why is not None:
             raise ValueError(f"engine: {why}")
@@ -247,6 +251,8 @@ class CompiledEngine:
         self.quiet = quiet
         self.package: Optional[Path] = None  # the AOTInductor package used (aoti)
         self._warm = False  # compiled and called once: later torch.compile calls may skip Dynamo's guards (_call)
+        self._live: set = set()  # the AOTInductor program's user-managed constants (names in the module)
+        self._frozen: Optional[str] = None  # the digest of the tensors its code holds (_frozen_digest)
         self._fn = self.module
         self.cache = compile_cache_dir() / ("aoti" if backend == "aoti" else "inductor")
         if compile:
@@ -265,6 +271,25 @@ class CompiledEngine:
                     "tau": torch.zeros(1, 7, **f64), "loss": torch.zeros(1, 7, **f64), "h": torch.ones((), **f64)}
         self._in["L_u"], self._in["L_y"] = self.module.law_inputs(loop.admittance.L)
 
+    def __deepcopy__(self, memo) -> "CompiledEngine":
+        """A copy with its own module and, once compiled, its own program on the copy's tensors (a plain deep copy
+        would share the AOTInductor program, which writes the original's tensors)."""
+        other = copy.copy(self)
+        memo[id(self)] = other
+        other.loop = memo.get(id(self.loop), self.loop)  # a copy of the loop (being made) or this one's
+        other.module = copy.deepcopy(self.module, memo)
+        other.eager_twin = copy.deepcopy(self.eager_twin, memo)
+        other._in = {k: v.clone() for k, v in self._in.items()}
+        if not self.compiled:
+            other._fn = other.module
+        elif self.backend == "aoti" and self.package is not None:
+            other._fn = other._load_package(self.package)
+        elif self.backend == "torch.compile":
+            other._fn = torch.compile(other.module, dynamic=False, fullgraph=True,
+                                      options={"cpp_wrapper": True, **INDUCTOR_OPTIONS})
+            other._warm, other.compile_s = False, 0.0
+        return other
+
     def twin(self) -> "CompiledEngine":
         """An engine on the uncompiled twin of this module (same numbers up to the compiler's round-off)."""
         other = copy.copy(self)
@@ -274,6 +299,13 @@ class CompiledEngine:
         other.backend, other.package = None, None
         other.name = "compiled (eager twin)"
         return other
+
+    def prepare(self) -> None:
+        """Compile now (at the Panda's home, at rest), if not done yet: what :meth:`start` does on its first call.
+        :func:`select_engine` calls it on its own, so that a failed compile is told apart from a failing run."""
+        if self.compiled and self.compile_s == 0.0:
+            with torch.no_grad():
+                self.start(self.loop.panda.q_home[None].to(torch.float64))
 
     def start(self, q0: torch.Tensor) -> None:
         """At t = 0: compile on the first call (outside the timed loop), then every state of the module reset and the loop's current law loaded."""
@@ -292,6 +324,10 @@ class CompiledEngine:
                 gen.set_state(g_state)
             self.compile_s = time.perf_counter() - t0
             self._warm = True
+        elif self.backend == "aoti" and self._frozen_digest() != self._frozen:
+            # a gain, a parameter or the network's fixed part edited since the build: the program's code holds the
+            # old values, so it is built (or fetched from the cache) again for the module as it is now
+            self._fn = self._load_aoti(q0)
         self.module.reset()
         self.set_law(self.loop.admittance.L)
         for name in ("tau", "loss"):
@@ -302,48 +338,103 @@ class CompiledEngine:
         return (x["q"], x["qd"], x["k"], x["s"], x["e"], x["n"], x["tau"], x["loss"], x["h"], x["L_u"], x["L_y"])
 
     def _load_aoti(self, q0: torch.Tensor):
-        """The module as an AOTInductor program: built into the cache (atomically) unless there already, loaded with
-        the module's parameters and buffers as its user-managed constants. Raises on an export or compile failure
-        (select_engine then runs eager)."""
+        """The module as an AOTInductor program: built into the cache unless there already (under a lock, into a
+        temporary file renamed into place), loaded with the module's live tensors as its user-managed constants.
+        A cached package that does not load (truncated, foreign) is removed and built again once. Raises on an
+        export or compile failure (select_engine then runs eager)."""
         self.module.reset()
         self.module.set_law(self.loop.admittance.L)
         self._in["q"].copy_(q0)
         with warnings.catch_warnings():  # torch's own pytree deprecation notice inside export and the packager
             warnings.filterwarnings("ignore", message=r".*LeafSpec.*", category=FutureWarning)
-            return self._build_aoti()
+            ep = torch.export.export(self.module, self._inputs())
+            path = self.cache / f"step-{self._package_key(ep)}.pt2"
+            for attempt in (0, 1):
+                self._build_package(ep, path)
+                try:
+                    return self._load_package(path)
+                except Exception:  # noqa: BLE001 (a damaged or foreign cache file: rebuild it once)
+                    if attempt:
+                        raise
+                    path.unlink(missing_ok=True)
 
-    def _build_aoti(self):
-        ep = torch.export.export(self.module, self._inputs())
+    def _state(self) -> dict:
         state = dict(self.module.named_parameters(remove_duplicate=False))
         state.update(self.module.named_buffers(remove_duplicate=False))
+        return state
+
+    def _package_key(self, ep) -> str:
+        """The cache key: torch's version, the CPU's vector ISA and the C++ compiler the kernels are built for, the
+        options, the exported graph's code, and every tensor's name, dtype, shape and value (Inductor folds the
+        tensors the step only reads into the code). The law's buffers count by shape only: the step overwrites
+        them from its input."""
+        from torch._inductor import cpp_builder
+        from torch._inductor.cpu_vec_isa import pick_vec_isa
+
         h = hashlib.sha256()
-        h.update(f"{torch.__version__}|{INDUCTOR_OPTIONS}|".encode())
+        cxx = cpp_builder.get_cpp_compiler()
+        h.update(f"{torch.__version__}|{pick_vec_isa()}|{cxx}|{cpp_builder.get_compiler_version_info(cxx)}|"
+                 f"{INDUCTOR_OPTIONS}|".encode())
         h.update(ep.graph_module.code.encode())
-        for name in sorted(state):  # values too: whatever Inductor folds into the code is keyed on
-            t = state[name].detach().cpu().contiguous()
+        law = {f"loop.outer.policy.{n}" for n in ("L_u", "L_y")}
+        tensors = dict(self._state())
+        tensors.update({f"constant:{k}": v for k, v in ep.constants.items() if isinstance(v, torch.Tensor)})
+        for name in sorted(tensors):
+            t = tensors[name].detach().cpu().contiguous()
             h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
-            h.update(t.numpy().tobytes() if t.dtype != torch.bool else t.to(torch.uint8).numpy().tobytes())
+            if name not in law:
+                h.update(t.numpy().tobytes() if t.dtype != torch.bool else t.to(torch.uint8).numpy().tobytes())
+        return h.hexdigest()[:32]
+
+    def _build_package(self, ep, path: Path) -> None:
+        """Compile ``ep`` into ``path`` unless it is there; one process builds, others wait on the lock."""
+        import fcntl
+        import tempfile
+
+        if path.is_file():
+            return
         self.cache.mkdir(parents=True, exist_ok=True)
-        path = self.cache / f"step-{h.hexdigest()[:32]}.pt2"
-        if not path.is_file():
+        with open(path.with_suffix(".lock"), "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            if path.is_file():  # another process built it while this one waited
+                return
             if not self.quiet:
                 print(f"engine: compiling the double loop's step with AOTInductor into {path} (once; about two "
                       f"minutes on two cores)", file=sys.stderr, flush=True)
-            tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.pt2")
+            fd, tmp = tempfile.mkstemp(dir=self.cache, prefix=f".{path.stem}.", suffix=".pt2")
+            os.close(fd)
             try:
-                torch._inductor.aoti_compile_and_package(ep, package_path=str(tmp), inductor_configs=INDUCTOR_OPTIONS)
+                torch._inductor.aoti_compile_and_package(ep, package_path=tmp, inductor_configs=INDUCTOR_OPTIONS)
                 os.replace(tmp, path)
             finally:
-                if tmp.exists():
-                    tmp.unlink()
+                if os.path.exists(tmp):
+                    os.unlink(tmp)
+
+    def _load_package(self, path: Path):
         program = torch._inductor.aoti_load_package(str(path))
+        state = self._state()
         fqns = program.get_constant_fqns()
         missing = [f for f in fqns if f not in state]
         if missing:
             raise RuntimeError(f"the AOTInductor program {path.name} wants constants the module lacks: {missing[:3]}")
         program.load_constants({f: state[f] for f in fqns}, check_full_update=True, user_managed=True)
         self.package = path
+        # what the program folded into its code: a change to these tensors later would not reach it (start checks)
+        self._live = set(fqns)
+        self._frozen = self._frozen_digest()
         return program
+
+    def _frozen_digest(self) -> str:
+        """A digest of the tensors the program took as constants of its code (all but its live ones)."""
+        h = hashlib.sha256()
+        law = {f"loop.outer.policy.{n}" for n in ("L_u", "L_y")}
+        for name, t in sorted(self._state().items()):
+            if name in self._live or name in law:
+                continue
+            t = t.detach().cpu().contiguous()
+            h.update(name.encode())
+            h.update(t.numpy().tobytes() if t.dtype != torch.bool else t.to(torch.uint8).numpy().tobytes())
+        return h.hexdigest()
 
     def set_law(self, L: torch.Tensor) -> None:
         """The law (3, 1, 4N − 1) from the next outer sample on, in the module and in the loop's admittance."""
@@ -373,11 +464,12 @@ class CompiledEngine:
             # the eager twin, the AOTInductor program, or torch.compile's first call (it compiles: no stance may
             # skip its guards)
             return self._fn(*self._inputs())
-        # Dynamo's guards re-check every buffer and submodule of the module on each call (a fifth of the call);
-        # they cannot fail here: the inputs are the same preallocated tensors every step, the state tensors
-        # are written in place, the grad mode is the loop's (no_grad); a call that would need another graph
-        # raises instead of recompiling (select_engine then runs eager). The first-100-steps check runs
-        # through this same path.
+        # Dynamo's guards re-check every buffer and submodule of the module on each call (a fifth of the call).
+        # Skipping them is sound only because nothing they guard changes after the first call: the inputs are
+        # the same preallocated tensors every step, the state tensors are written in place, no Python attribute
+        # of the module is ever reassigned, and the grad mode is the loop's (no_grad). With one compiled graph
+        # the stance runs it without any check, so a change to any of those would go unnoticed: do not make
+        # one. The first-100-steps check runs through this same path.
         with torch.compiler.set_stance("default", skip_guard_eval_unsafe=True):
             return self._fn(*self._inputs())
 
@@ -432,13 +524,14 @@ def select_engine(loop: "DoubleLoop", name: str, quiet: bool = False) -> dict:
     if isinstance(loop.engine, CompiledEngine):
         eng = loop.engine
         try:
-            check = loop.engine_check()
+            eng.prepare()
         except Exception as e:  # noqa: BLE001 (no C++ toolchain, a compiler error: the run goes on eager)
             loop.use_engine("eager")
             why = f"the compile failed ({type(e).__name__}: {str(e).splitlines()[0][:160] if str(e) else ''}); the run is eager"
             say(f"engine: {why}")
             rec.update(used="eager", note=why)
             return rec
+        check = loop.engine_check()  # a run that fails here fails eager too: its error is the run's
         rec.update(compile_s=eng.compile_s, cache_dir=str(eng.cache), check=check, backend=eng.backend,
                    package=None if eng.package is None else eng.package.name)
         verdict = "ok" if check["ok"] else "FAILED"

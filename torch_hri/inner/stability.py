@@ -37,7 +37,10 @@ linearisation is about), the torque clip and the velocity guard (inactive at res
 quantisation, the network (weights zero, as at the start of a run: neither its output nor its adaptive
 law, whose learning loop can still destabilise a loop this check passes), the Coriolis terms
 (quadratic in q̇), ``sensing.dq_source: difference`` / ``dq_cutoff_hz`` (the check assumes the
-measured q̇, the default), and MuJoCo's own integrator (its implicit-Euler step, not an exact hold).
+measured q̇, the default), MuJoCo's own integrator (its implicit-Euler step, not an exact hold), and the
+outer loop: in the double-loop demo the admittance closes a second loop through the measured force, and
+with the joint-torque estimate that loop amplifies a 1e-12 N·m perturbation about tenfold every 20 ms
+until an encoder quantum bounds it (measured on the default demo); this check says nothing about it.
 
 Shapes: M (n, n); per-joint gains (n,) or full (n, n) matrices; float64 throughout.
 """
