@@ -86,9 +86,9 @@ class DemoStepModule(nn.Module):
     def set_law(self, L: Tensor) -> None:
         """The interaction law (3, 1, 4N − 1) of the outer loop, from the next outer sample on (in place)."""
         policy = self.loop.outer.policy
-        m = policy.L_u.shape[-1]
-        policy.L_u.copy_(L[..., :m].to(policy.L_u.dtype))
-        policy.L_y.copy_(L[..., m:].to(policy.L_y.dtype))
+        L_u, L_y = self.law_inputs(L)
+        policy.L_u.copy_(L_u)
+        policy.L_y.copy_(L_y)
 
     def forward(self, q: Tensor, qd: Tensor, k: Tensor, s: Tensor, explore: Tensor, noise: Tensor,
                 tau_prev: Tensor, losses_prev: Tensor, human: Tensor, L_u: Tensor, L_y: Tensor) -> Tuple[Tensor, ...]:

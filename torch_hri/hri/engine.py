@@ -52,6 +52,19 @@ COMPILED_BACKENDS = ("aoti", "torch.compile")
 #: the Inductor options of both backends: the batch-1 matrix products (FK chains, Jacobians) decomposed into
 #: pointwise code fused into the kernels, instead of ~40 calls into ATen's bmm a step
 INDUCTOR_OPTIONS = {"post_grad_fusion_options": {"decompose_mm_pass": {}}}
+#: the law's buffers in the step module: overwritten from the step's input, so neither key nor digest reads them
+_LAW_BUFFERS = frozenset(f"loop.outer.policy.{n}" for n in ("L_u", "L_y"))
+
+
+def _hash_tensor(h, t: torch.Tensor) -> None:
+    """Feed ``t``'s values (bools as bytes) to the hash ``h``."""
+    t = t.detach().cpu().contiguous()
+    h.update(t.numpy().tobytes() if t.dtype != torch.bool else t.to(torch.uint8).numpy().tobytes())
+
+
+def _torch_compiled(module):
+    """``module`` under ``torch.compile`` as the ``torch.compile`` backend runs it (static shapes, one graph)."""
+    return torch.compile(module, dynamic=False, fullgraph=True, options={"cpp_wrapper": True, **INDUCTOR_OPTIONS})
 #: the compiled step is checked against eager over this many inner steps (100 ms at 1 kHz) ...
 CHECK_STEPS = 100
 #: ... within these bounds on the plant's joint angles [rad] and the applied torque [N·m]
@@ -260,8 +273,7 @@ class CompiledEngine:
             os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", str(cache))
             if backend == "torch.compile":
                 self.cache = Path(os.environ["TORCHINDUCTOR_CACHE_DIR"])
-                self._fn = torch.compile(self.module, dynamic=False, fullgraph=True,
-                                         options={"cpp_wrapper": True, **INDUCTOR_OPTIONS})
+                self._fn = _torch_compiled(self.module)
         # the compiled step's inputs, one tensor each, filled in place: a guard of the compiled code fails (and
         # it recompiles) on another stride, or when two inputs are the same tensor object
         f64 = dict(dtype=torch.float64)
@@ -285,8 +297,7 @@ class CompiledEngine:
         elif self.backend == "aoti" and self.package is not None:
             other._fn = other._load_package(self.package)
         elif self.backend == "torch.compile":
-            other._fn = torch.compile(other.module, dynamic=False, fullgraph=True,
-                                      options={"cpp_wrapper": True, **INDUCTOR_OPTIONS})
+            other._fn = _torch_compiled(other.module)
             other._warm, other.compile_s = False, 0.0
         return other
 
@@ -376,14 +387,13 @@ class CompiledEngine:
         h.update(f"{torch.__version__}|{pick_vec_isa()}|{cxx}|{cpp_builder.get_compiler_version_info(cxx)}|"
                  f"{INDUCTOR_OPTIONS}|".encode())
         h.update(ep.graph_module.code.encode())
-        law = {f"loop.outer.policy.{n}" for n in ("L_u", "L_y")}
         tensors = dict(self._state())
         tensors.update({f"constant:{k}": v for k, v in ep.constants.items() if isinstance(v, torch.Tensor)})
         for name in sorted(tensors):
-            t = tensors[name].detach().cpu().contiguous()
+            t = tensors[name]
             h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
-            if name not in law:
-                h.update(t.numpy().tobytes() if t.dtype != torch.bool else t.to(torch.uint8).numpy().tobytes())
+            if name not in _LAW_BUFFERS:
+                _hash_tensor(h, t)
         return h.hexdigest()[:32]
 
     def _build_package(self, ep, path: Path) -> None:
@@ -427,13 +437,10 @@ class CompiledEngine:
     def _frozen_digest(self) -> str:
         """A digest of the tensors the program took as constants of its code (all but its live ones)."""
         h = hashlib.sha256()
-        law = {f"loop.outer.policy.{n}" for n in ("L_u", "L_y")}
         for name, t in sorted(self._state().items()):
-            if name in self._live or name in law:
-                continue
-            t = t.detach().cpu().contiguous()
-            h.update(name.encode())
-            h.update(t.numpy().tobytes() if t.dtype != torch.bool else t.to(torch.uint8).numpy().tobytes())
+            if name not in self._live and name not in _LAW_BUFFERS:
+                h.update(name.encode())
+                _hash_tensor(h, t)
         return h.hexdigest()
 
     def set_law(self, L: torch.Tensor) -> None:
