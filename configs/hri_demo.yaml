@@ -93,6 +93,15 @@ sensing:           # the controller's sensors and command path (docs/sensing.md)
   velocity_guard: true
   velocity_guard_ratio: 0.9
   velocity_guard_damping: 20.0
+identification:    # before the run, nothing touching: the links' parameters fitted to the joint-torque sensors (docs/sensing.md)
+  enabled: true    # the identified model is the controller's nominal model, and the estimate subtracts it
+  duration: 20.0   # s of joint multisine around home (1 s fade in and out)
+  amplitude: 0.15  # rad, peak per joint
+  band_hz: [0.1, 1.0]
+  components: 4    # sines per joint, each joint on its own frequencies
+  prior_std: 0.3   # relative std of the prior around the file's parameters
+  cutoff_hz: 10.0  # Hz, zero-phase low-pass before q̈ is formed
+  seed_offset: 7919
 output:
   tensorboard: true
   plots: true

@@ -48,6 +48,8 @@ from torch_hri.robots.panda_module import PandaModule
 from torch_hri.runs import prepare_run_dir, provenance
 from torch_hri.sim.mujoco_plant import MujocoPlant
 from torch_hri.sim.sensing import command_path
+from torch_hri.hri.checkpoint import nominal_model_of
+from torch_hri.hri.identification import identify_model
 
 __all__ = ["DTYPES", "EXPORT_FILES", "AOTI_FILE", "load_aoti", "META_FORMAT", "TOL_Q", "TOL_TAU", "build_modules", "export_dir",
            "check_trajectory", "main"]
@@ -75,13 +77,21 @@ def build_modules(cfg: HRIDemoConfig, checkpoint: str | Path | None = None, dtyp
     """
     panda = Panda(build_chain=False)
     L = W = None
+    ck = None
     law = "behaviour law (greedy for P0, the demo's collect/learn phases), W(0) = 0"
     if checkpoint is not None:
-        cfg, adm, comp, _ = load_checkpoint(checkpoint, panda)
+        cfg, adm, comp, ck = load_checkpoint(checkpoint, panda)
         L, W = adm.L, comp.W
         law = f"learned law and network weights of {checkpoint}"
     plant = MujocoPlant(1, perturbation=cfg.plant.perturbation(), seed=cfg.plant.seed, kinematics=panda)
     validate_config(cfg, plant.dt)
+    if cfg.identification.enabled:
+        # the nominal model the demo identified: from the checkpoint, or the same excitation run again on the same
+        # plant and noise streams (deterministic), so the exported loop subtracts the model the demo's did
+        if ck is not None and "nominal_model" in ck:
+            panda = nominal_model_of(ck, panda)
+        else:
+            panda = identify_model(cfg, panda, plant).model
     if cfg.sensing.estimates_force and cfg.sensing.bias_calibration:
         raise ValueError("sensing.bias_calibration: the exported controller does not carry the calibration (its fit "
                          "needs the no-contact holds before the run); export with sensing.bias_calibration=false")
@@ -184,6 +194,10 @@ def export_dir(out: Path, cfg: HRIDemoConfig, checkpoint=None, dtype_name: str =
                                  + ("; ignored there: the controller estimates the force from the joint torques"
                                     if estimated else "")]},
         "torque_limit": panda.torque_limit.to(torch.float64).tolist(),
+        # the controller's nominal model: the file's links, or those identified from the robot's joint torques
+        # (identification.enabled; the link masses it carries, kg)
+        "nominal_model": {"source": "identified" if cfg.identification.enabled else "file",
+                          "mass_kg": [float(v) for v in panda._mass]},
         "plant_xml": xml_info,
         "checks": checks,
         "provenance": provenance(to_dict(cfg), "export"),

@@ -42,6 +42,7 @@ from torch_hri.experiments.render import (  # noqa: F401  (GL_BACKENDS, read_vid
 from torch_hri.runs import prepare_run_dir, provenance
 from torch_hri.io import atomic_write_json, atomic_write_text
 from torch_hri.resources import asset_path, config_path, resolve_asset, resolve_config, shipped_configs
+from torch_hri.hri.identification import IDENTIFICATION_DEFINITIONS
 from torch_hri.sim.force_estimate import FORCE_SENSOR_DEFINITIONS
 from torch_hri.sim.sensing import COMMAND_METRIC_DEFINITIONS
 from torch_hri.experiments.plotting import pyplot, save_figure
@@ -189,6 +190,8 @@ def build_result(res: DoubleLoopResult, cfg: HRIDemoConfig, wall_s: float, robot
         out["bound_fraction"] = bound_fraction_summary(res.logs)
     out["sensing"] = {"enabled": cfg.sensing.enabled}
     out["force_sensor"] = m["force_sensor"]  # the raw measured force against F_true, collect phase
+    if "model_identification" in m:  # identification.enabled: the nominal model fitted before the run
+        out["model_identification"] = m["model_identification"]
     out["exploration_rms_N"] = m["exploration_rms_N"]
     out["exploration_peak_N"] = m.get("exploration_peak_N")
     if "command" in m:
@@ -211,6 +214,7 @@ def build_result(res: DoubleLoopResult, cfg: HRIDemoConfig, wall_s: float, robot
         "summary.realtime_factor": "sim_time_s / loop_wall_s (> 1: faster than real time)",
         "summary.step_us": "p50 and p99 over the steps of the wall time of one whole 1 ms step (us)",
         "force_sensor": FORCE_SENSOR_DEFINITIONS,
+        "model_identification": IDENTIFICATION_DEFINITIONS,
         "exploration_rms_N": "per axis [x, y, z], rms over the collect phase of the exploration force e_k added to "
                              "the behaviour law (N)",
         "exploration_peak_N": "per axis [x, y, z], max |e_k| over the collect phase (N): what a person feels at most",

@@ -12,7 +12,7 @@ from ..robots.panda import Panda
 from .builders import build_admittance, build_inner
 from .config import HRIDemoConfig
 
-__all__ = ["save_checkpoint", "load_checkpoint", "CHECKPOINT_FORMAT"]
+__all__ = ["save_checkpoint", "load_checkpoint", "nominal_model_of", "CHECKPOINT_FORMAT"]
 
 CHECKPOINT_FORMAT = "torch_hri.hri_demo/1"
 
@@ -46,6 +46,10 @@ def save_checkpoint(path, loop) -> None:
         "gamma": loop.learned.gamma,
         "K_learned": loop.learned.metrics.K_rec.detach().clone(),
         "K_model": loop.learned.dare.K.detach().clone(),
+        # identification.enabled: the nominal model the law was learned through (mass (n,), com (n, 3), inertia
+        # (n, 3, 3)), so an export runs the same model without repeating the excitation
+        **({"nominal_model": loop.identification.tensors()}
+           if getattr(loop, "identification", None) is not None and loop.identification.used else {}),
     }, path)
 
 
@@ -78,4 +82,28 @@ def load_checkpoint(path, panda: Panda | None = None):
     for key in ("Pbar", "K_learned", "K_model"):  # reported as they are: refuse NaN/inf or a non-float
         if key in ck:
             check_loaded_tensor(ck[key], None, source=src, entry=key, floating=True)
+    nm = ck.get("nominal_model")
+    if nm is not None:
+        if not isinstance(nm, dict) or set(nm) != {"mass", "com", "inertia"}:
+            raise ValueError(f"{src}: entry 'nominal_model' must hold exactly mass, com and inertia")
+        n = None
+        for key, tail in (("mass", ()), ("com", (3,)), ("inertia", (3, 3))):
+            check_loaded_tensor(nm[key], None, source=src, entry=f"nominal_model.{key}", shape=(n,) + tail,
+                                floating=True)
+            n = int(nm[key].shape[0])
+        if not bool((nm["mass"] > 0).all()):
+            raise ValueError(f"{src}: entry 'nominal_model.mass' must be > 0 for every link")
     return cfg, adm, comp, ck
+
+
+def nominal_model_of(ck: dict, panda):
+    """``panda`` with the identified link constants of a loaded checkpoint (its ``nominal_model`` entry, checked
+    by :func:`load_checkpoint`), or ``panda`` itself when the checkpoint has none."""
+    nm = ck.get("nominal_model")
+    if nm is None:
+        return panda
+    from ..robots.identification import with_inertials
+
+    if nm["mass"].shape[0] != panda.n_dof:
+        raise ValueError(f"checkpoint: nominal_model has {nm['mass'].shape[0]} links, the robot {panda.n_dof}")
+    return with_inertials(panda, nm["mass"], nm["com"], nm["inertia"])

@@ -19,7 +19,7 @@ from ..validation import seed_problem
 
 __all__ = [
     "PhaseConfig", "OuterLoopConfig", "AdmittanceConfig", "ContactConfig", "HumanModelConfig", "InnerLoopConfig",
-    "IKConfig", "PlantConfig", "DemoSensingConfig", "OutputConfig", "HRIDemoConfig", "validate_config",
+    "IKConfig", "PlantConfig", "DemoSensingConfig", "IdentificationConfig", "OutputConfig", "HRIDemoConfig", "validate_config",
     "validate_learning", "resolved_gamma", "METHODS", "MIN_EPISODES",
     "PHASES",
 ]
@@ -280,6 +280,50 @@ TORQUE_SENSOR_KEYS = ("tau_noise_std", "tau_resolution", "tau_offset", "tcp_offs
 
 
 @dataclasses.dataclass
+class IdentificationConfig:
+    """``identification:`` before the person takes the robot, nothing touching, the inner loop drives each joint
+    along a multisine around home, and the links' inertial parameters are fitted to the joint-torque sensors'
+    readings (:mod:`torch_hri.hri.identification`, docs/sensing.md). The identified model then replaces the
+    model file's as the controller's nominal model, so the force estimate subtracts it too. Needs
+    ``sensing.force_source: joint_torque_estimate`` (the torque sensors)."""
+
+    enabled: bool = False
+    duration: float = 20.0  # s of excitation (1 s fade in and out included); not part of the phases
+    amplitude: float = 0.15  # rad, the peak offset of every joint from home
+    band_hz: list[float] = dataclasses.field(default_factory=lambda: [0.1, 1.0])  # Hz, the sines' band
+    components: int = 4  # sines per joint, each joint on its own frequencies
+    prior_std: float = 0.3  # relative std of the prior around the file's parameters (mass, m·ℓ, m·ℓ²)
+    cutoff_hz: float = 10.0  # Hz, the zero-phase low-pass of q, q̇ and τ_J before q̈ is formed
+    seed_offset: int = 7919  # the sensors' noise streams run on sensing.seed + this (another stretch of time)
+
+    def ignored_keys(self) -> list[tuple[str, tuple[str, ...], str]]:
+        """Every other key is unused while ``enabled`` is false."""
+        if self.enabled:
+            return []
+        return [(f.name, ("enabled",), "identification.enabled is false") for f in dataclasses.fields(self)
+                if f.name != "enabled"]
+
+    def validate(self, prefix: str = "identification") -> None:
+        """ValueError naming ``prefix.key`` for a value out of range."""
+        if not isinstance(self.enabled, bool):
+            raise ValueError(f"{prefix}.enabled: expected true or false, got {self.enabled!r}")
+        for key, lo, hi in (("duration", 4.0, 600.0), ("amplitude", 1e-3, 0.5), ("prior_std", 1e-3, 10.0),
+                            ("cutoff_hz", 0.5, 100.0)):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and lo <= v <= hi):
+                raise ValueError(f"{prefix}.{key}: expected a number in [{lo:g}, {hi:g}], got {v!r}")
+        b = self.band_hz
+        if not (isinstance(b, list) and len(b) == 2 and all(isinstance(x, (int, float)) and math.isfinite(x) for x in b)
+                and 0 < b[0] < b[1] < self.cutoff_hz):
+            raise ValueError(f"{prefix}.band_hz: expected [low, high] Hz with 0 < low < high < cutoff_hz = "
+                             f"{self.cutoff_hz:g}, got {b!r}")
+        if isinstance(self.components, bool) or not isinstance(self.components, int) or not 1 <= self.components <= 50:
+            raise ValueError(f"{prefix}.components: expected an integer in [1, 50], got {self.components!r}")
+        if isinstance(self.seed_offset, bool) or not isinstance(self.seed_offset, int) or not 0 <= self.seed_offset < 2**31:
+            raise ValueError(f"{prefix}.seed_offset: expected an integer in [0, 2**31), got {self.seed_offset!r}")
+
+
+@dataclasses.dataclass
 class OutputConfig(OutputSection):
     """``output:`` the shared keys, TensorBoard and log periods, and the render size."""
 
@@ -302,6 +346,7 @@ class HRIDemoConfig:
     ik: IKConfig = dataclasses.field(default_factory=IKConfig)
     plant: PlantConfig = dataclasses.field(default_factory=PlantConfig)
     sensing: DemoSensingConfig = dataclasses.field(default_factory=DemoSensingConfig)
+    identification: IdentificationConfig = dataclasses.field(default_factory=IdentificationConfig)
     output: OutputConfig = dataclasses.field(default_factory=OutputConfig)
 
     def ignored_keys(self) -> list[tuple[str, tuple[str, ...], str]]:
@@ -405,6 +450,10 @@ def validate_config(cfg: HRIDemoConfig, dt: float = 1e-3) -> None:
     if len(cfg.inner.nn_scale) != 4 or min(cfg.inner.nn_scale) <= 0:
         _bad("inner.nn_scale", f"expected 4 values > 0 (q, q̇, α, α̇), got {cfg.inner.nn_scale}")
     cfg.sensing.validate("sensing")
+    cfg.identification.validate("identification")
+    if cfg.identification.enabled and not cfg.sensing.estimates_force:
+        _bad("identification.enabled", "the identification fits the joint-torque sensors' readings: it needs "
+                                       "sensing.enabled = true and sensing.force_source = joint_torque_estimate")
     if cfg.sensing.estimates_force and cfg.sensing.observer_gain * dt > 1 + 1e-12:
         _bad("sensing.observer_gain", f"must be at most 1/dt = {1 / dt:g} 1/s (the observer's gain per sample is "
                                       f"K_O dt <= 1), got {cfg.sensing.observer_gain}")

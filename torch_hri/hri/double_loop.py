@@ -52,6 +52,7 @@ from ..sim.sensing import command_metrics, command_path
 from .admittance import AXES, impedance_from_gain
 from .builders import build_admittance, build_inner
 from .calibration import ForceBias, calibration_targets, fit_force_bias
+from .identification import ModelIdentification, identify_model
 from .checkpoint import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint
 from .live import LiveHooks
 from .engine import (CHECK_STEPS, CHECK_TOL_Q, CHECK_TOL_TAU, ENGINES, CompiledEngine, EagerEngine,
@@ -126,6 +127,12 @@ class DoubleLoop:
         self.plant = plant
         self.dt = plant.dt
         validate_config(cfg, self.dt)
+        # identification.enabled: the links' parameters fitted to the robot's own joint-torque data, nothing
+        # touching, before anything is built on the nominal model (torch_hri.hri.identification)
+        self.identification: Optional[ModelIdentification] = None
+        if cfg.identification.enabled:
+            self.identification = identify_model(cfg, self.panda, plant)
+            self.panda = self.identification.model
         self.controller, self.ablf, self.compensator, self.barrier = build_inner(cfg, self.panda, dt=self.dt)
         self.saturation = TorqueSaturation(self.panda.torque_limit, self.panda.n_dof)
         self.admittance = build_admittance(cfg)
@@ -420,6 +427,8 @@ class DoubleLoop:
         if self.force_bias is not None:
             metrics["force_sensor"]["calibration"] = self.force_bias.summary()
             metrics["force_sensor"]["corrected"] = corrected_error.summary()
+        if self.identification is not None:
+            metrics["model_identification"] = self.identification.summary()
         n_explore = sum(1 for p in outer["phase"] if p == 0)  # the collect phase's outer samples, k = 0, 1, ...
         e_all = torch.stack([scen.exploration(j) for j in range(n_explore)]) if n_explore else None
         metrics["exploration_rms_N"] = None if e_all is None else e_all.pow(2).mean(0).sqrt().tolist()  # per axis
