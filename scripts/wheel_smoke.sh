@@ -38,11 +38,11 @@ PYEOF
 # --help lists the config keys with their units, read from the sources the wheel ships
 "$work/venv/bin/torch-hri" demo --help | grep -q "^  human.noise_std = 0.1  (float, N) " \
   || { echo "torch-hri demo --help from the wheel lists no human.noise_std with its unit" >&2; exit 1; }
-# The default demo (the joint-torque estimate, sensing on) short enough for CI: 3 episodes of 1 s, 1 s learn,
-# 1 s apply, 2 s of replays (the full run is `torch-hri demo --out DIR`).
+# The default demo (the joint-torque estimate, sensing on) short enough for CI: 4 s of model identification,
+# 3 episodes of 1 s, 1 s learn, 1 s apply, 2 s of replays (the full run is `torch-hri demo --out DIR`).
 "$work/venv/bin/torch-hri" demo --out "$work/empty/run" \
   --set phases.collect=3 --set phases.segment=1 --set phases.learn=1 --set phases.apply=1 --set phases.replay=2 \
-  --set output.progress=false >/dev/null
+  --set identification.duration=4 --set output.progress=false >/dev/null
 for f in report.md result.json; do test -s "$work/empty/run/$f" || { echo "demo wrote no $f" >&2; exit 1; }; done
 ls "$work/empty/run"/tb/events.* >/dev/null 2>&1 || ls "$work/empty/run"/tb/*/events.* >/dev/null 2>&1 || { echo "demo wrote no TensorBoard events" >&2; exit 1; }
 ls "$work/empty/run"/*.png >/dev/null 2>&1 || ls "$work/empty/run"/figures/*.png >/dev/null 2>&1 || { echo "demo wrote no figures" >&2; exit 1; }

@@ -34,7 +34,8 @@ def _loop(cfg, path):
 def _demo_cfg():
     from torch_hri.hri.double_loop import HRIDemoConfig
 
-    return load_config(HRIDemoConfig, config_path("hri_demo.yaml"))
+    # the barrier and the gains are under test here, not the model identification that runs before the loop
+    return load_config(HRIDemoConfig, config_path("hri_demo.yaml"), ["identification.enabled=false"])
 
 
 @pytest.mark.parametrize("given", [None, 0.7])
@@ -144,7 +145,7 @@ def test_short_demo_on_a_gripper_arm_writes_the_robot_record(tmp_path, one_threa
     from torch_hri.experiments import hri_demo
 
     reduced = ["phases.collect=1", "phases.segment=0.5", "phases.learn=0", "phases.apply=0.5", "phases.replay=0",
-               "output.progress=false", "output.plots=false", "output.tensorboard=false"]
+               "output.progress=false", "output.plots=false", "output.tensorboard=false", "identification.duration=4"]
     out = tmp_path / "demo"
     argv = ["--robot", str(ARMS / "gripper_arm.xml"), "--no-meshes", "--engine", "eager", "--out", str(out)]
     argv += sum((["--set", s] for s in reduced), [])

@@ -15,10 +15,19 @@ from torch_hri.hri.engine import CompiledEngine, ENGINES, compile_cache_dir, def
 #: two episodes of 0.5 s and a short learn / apply phase: a segment switch, the solve and the law switch
 SHORT = ["phases.collect=1", "phases.segment=0.5", "phases.learn=0.5", "phases.apply=0.5", "phases.replay=0",
          "output.progress=false", "output.plots=false", "output.tensorboard=false"]
+#: the default config's model identification, short: on for the equivalence test below, off where a test is about
+#: something else (it runs before every loop is built)
+IDENT_SHORT = ["identification.duration=4"]
+
+
+def _cfg_of(path, extra=()):
+    """The config at ``path`` with SHORT; the default's identification off unless ``extra`` turns it back on."""
+    off = ["identification.enabled=false"] if "hri_demo.yaml" in path and "identification.enabled=true" not in extra else []
+    return apply_overrides(load_config(HRIDemoConfig, path), list(SHORT) + off + list(extra))
 
 
 def _cfg(path, extra=()):
-    return apply_overrides(load_config(HRIDemoConfig, path), list(SHORT) + list(extra))
+    return _cfg_of(path, extra)
 
 
 def _pair(cfg, **run):
@@ -36,8 +45,11 @@ def test_the_compiled_engines_module_is_the_eager_loop(config, one_thread):
     """DemoStepModule (uncompiled) in the loop gives the eager objects' run: every logged quantity, the learned law
     and the network's weights, on the paper's experiment (joint-torque estimate with link-side sensors, command path,
     multisine), with a wrist sensor (its noise drawn from the scenario's stream) and on the idealised demo."""
-    extra = ["human.noise_std=0.3"] if "sensing" in config or "ideal" in config else []
+    extra = ["human.noise_std=0.3"] if "sensing" in config or "ideal" in config else ["identification.enabled=true",
+                                                                                      *IDENT_SHORT]
     a, ra, b, rb = _pair(_cfg(config, extra))
+    if "identification.enabled=true" in extra:  # the paper's experiment runs on the identified nominal model
+        assert a.identification is not None and a.identification.used and b.identification.used
     assert rb.timing["engine"] == "compiled" and ra.timing["engine"] == "eager"
     for key in ("q", "tau", "F", "x", "x_r", "q_r", "z1", "margin", "u", "w_norm", "nn_out", "u_outer", "y_outer"):
         torch.testing.assert_close(rb.logs[key], ra.logs[key], rtol=0, atol=1e-9, msg=key)

@@ -55,7 +55,7 @@ def _same_plants(a: MujocoPlant, b: MujocoPlant, what: str) -> None:
 def demo_pair(monkeypatch):
     """(panda, lean plant, reference plant): the demo loop's own plant and a second one built the same way,
     the second forced onto the general path; the lean plant's general path raises unless a test allows it."""
-    cfg = load_config(HRIDemoConfig, CONFIG)
+    cfg = load_config(HRIDemoConfig, CONFIG, ["identification.enabled=false"])  # the plant paths are under test
     loop = DoubleLoop(cfg)
     lean = loop.plant
     ref = MujocoPlant(1, perturbation=cfg.plant.perturbation(), seed=cfg.plant.seed)

@@ -114,13 +114,16 @@ def test_double_loop_demo_runs_on_the_ur5e_with_the_default_config(tmp_path, one
     from torch_hri.experiments import hri_demo
 
     reduced = ["phases.collect=4", "phases.segment=2", "phases.learn=0", "phases.apply=0", "phases.replay=0",
-               "output.progress=false", "output.plots=false", "output.tensorboard=false"]
+               "output.progress=false", "output.plots=false", "output.tensorboard=false", "identification.duration=4"]
     out = tmp_path / "demo"
     argv = ["--robot", str(asset_path("ur5e.xml")), "--out", str(out)] + sum((["--set", s] for s in reduced), [])
     assert run_cli(hri_demo.main, argv) in (0, 3)   # written; 4 s of data may leave an axis unreliable
     r = _result(out)
     assert r["summary"]["bounds_held"] and r["summary"]["joint_limit_violations"] == 0
     assert r["force_sensor"]["source"] == "joint_torque_estimate" and max(r["force_sensor"]["error_rms_N"]) > 0.1
+    # the default's model identification ran on this arm's own links (the regressor is the generic chain's)
+    mi = r["model_identification"]
+    assert mi["used"] and len(mi["torque_rms_identified_Nm"]) == 6 and mi["mass_kg"]["plant"] is None
     cfg = (out / "config.yaml").read_text()
     assert "k_i: null" in cfg and "K2: null" in cfg
 

@@ -33,6 +33,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import sys
 import time
 from typing import Optional
 
@@ -155,6 +156,9 @@ def identify_model(cfg: HRIDemoConfig, panda, plant) -> ModelIdentification:
     when the excitation leaves the barrier (lower ``identification.amplitude``)."""
     t_wall = time.perf_counter()
     ic = cfg.identification
+    if cfg.output.progress:  # nothing else shows while it runs
+        print(f"identification: {ic.duration:g} s of joint excitation with nothing touching, then the fit of the "
+              f"links' parameters (about {2 * ic.duration + 5:.0f} s)", file=sys.stderr, flush=True)
     dt = plant.dt
     n = panda.n_dof
     sens = dataclasses.replace(cfg.sensing, seed=cfg.sensing.seed + ic.seed_offset)
@@ -241,4 +245,8 @@ def identify_model(cfg: HRIDemoConfig, panda, plant) -> ModelIdentification:
         "max_abs_q_dev_rad": (torch.stack(q_true) - q_home).abs().amax(0).tolist(),
         "wall_s": time.perf_counter() - t_wall,
     }
+    if cfg.output.progress:
+        rel = float(rms_id.norm() / rms_file.norm().clamp_min(1e-12))
+        print(f"identification: {'used' if used else 'not used: ' + reason}; held-out torque error "
+              f"{rel:.2f}x the model file's ({record['wall_s']:.0f} s)", file=sys.stderr, flush=True)
     return ModelIdentification(model=model, used=used, reason=reason, fit=fit, record=record)
