@@ -187,7 +187,8 @@ def test_render_reports_cleanly(tmp_path):
 PAPER_EXPERIMENT = [
     "phases.collect=30", "phases.replay=6", "outer.intercept=global", "outer.exploration=multisine",
     "outer.explore_band_hz=[0.2,3.0]", "outer.explore_components=10", "outer.explore_scale=1.8", "inner.k_i=null",
-    "inner.K2=null", "inner.nn_sigma=0.1", "sensing.enabled=true", "sensing.force_source=joint_torque_estimate"]
+    "inner.K2=null", "inner.nn_sigma=0.1", "sensing.enabled=true", "sensing.force_source=joint_torque_estimate",
+    "identification.enabled=true"]
 
 
 def test_yaml_configs_equal_the_dataclass_defaults_and_say_how_they_differ():
@@ -203,7 +204,8 @@ def test_yaml_configs_equal_the_dataclass_defaults_and_say_how_they_differ():
     assert default == apply_overrides(HRIDemoConfig(), PAPER_EXPERIMENT)
     assert hri_demo.DEFAULT_CONFIG == "configs/hri_demo.yaml"
     wrist = load_config(HRIDemoConfig, config_path("hri_demo_sensing.yaml"))
-    assert wrist == apply_overrides(default, ["sensing.force_source=wrist_ft"])
+    # the wrist sensor has no torque sensors to identify the model from
+    assert wrist == apply_overrides(default, ["sensing.force_source=wrist_ft", "identification.enabled=false"])
 
 
 @pytest.mark.slow

@@ -4,7 +4,8 @@ The fake checkout holds two of tests/data/arms as vendor folders (one with a sce
 and an mjx variant beside it, one whose mesh files are missing and whose scene picks it over a second arm
 file), a floating-base robot, a model without joints and a broken file. Checked: which files are chosen
 and why the others are skipped or failed, the table's columns, resume (nothing reruns), a changed
-command reruns only its arm, and a run that fails or times out is recorded with its one-line reason.
+command reruns only its arm, and a run that fails or times out is recorded with its one-line reason. A
+model whose texture images are missing runs from a copy without those textures.
 """
 
 import json
@@ -12,6 +13,8 @@ import re
 import shutil
 from pathlib import Path
 
+import mujoco
+import numpy as np
 import pytest
 
 from torch_hri.cli import EXIT_PARTIAL
@@ -206,6 +209,66 @@ def test_explicit_arms_list(checkout, tmp_path):
     assert [(c.name, c.status, c.n_dof) for c in found] == [("vendor_arm/aa_continuous.xml", "arm", 3),
                                                            ("arms/servo_arm.xml", "arm", 3)]
     assert found[0].continuous_joints == ["base_yaw"]
+
+
+TEXTURES = """<mujoco>
+  <compiler texturedir="textures"/>
+  <asset>
+    <texture name="paint" type="2d" file="paint.png"/>
+    <texture type="2d" file="logo.png"/>
+    <texture name="checker" type="2d" builtin="checker" width="8" height="8" rgb1="1 1 1" rgb2="0 0 0"/>
+    <material name="painted" texture="paint"/>
+    <material name="layered"><layer role="rgb" texture="logo"/></material>
+    <material name="checked" texture="checker"/>
+  </asset>
+</mujoco>
+"""
+
+
+def test_missing_texture_files_are_dropped_not_fatal(tmp_path, monkeypatch):
+    """A checkout without its texture images (only visual geoms' colour): the arm runs from a copy of its file
+    without those textures, the table says so, the checkout is left as it was, and resume keeps the run."""
+    folder = tmp_path / "checkout" / "vendor_textured"
+    folder.mkdir(parents=True)
+    servo = (ARMS / "servo_arm.xml").read_text()
+    arm = folder / "arm.xml"
+    arm.write_text(servo.replace('<compiler angle="radian" autolimits="true"/>',
+                                 '<compiler angle="radian" autolimits="true"/>\n  <include file="textures.xml"/>', 1)
+                   .replace('<site name="attachment_site"', '<geom type="box" size="0.02 0.02 0.02" material="painted" '
+                            'contype="0" conaffinity="0" group="2"/><geom type="sphere" size="0.02" material="layered" '
+                            'contype="0" conaffinity="0" group="2"/><site name="attachment_site"', 1))
+    (folder / "textures.xml").write_text(TEXTURES)
+    (folder / "scene.xml").write_text(_scene("arm.xml"))
+    with pytest.raises(ValueError, match="paint.png"):
+        mujoco.MjModel.from_xml_path(str(arm))  # as shipped, MuJoCo cannot compile it without the images
+    before = sorted(p.name for p in folder.iterdir())
+
+    c = menagerie.probe(arm, "vendor_textured/arm.xml")
+    assert (c.status, c.n_dof, c.missing_meshes, c.missing_textures) == ("arm", 3, 0, ["paint.png", "logo.png"])
+    copy = menagerie._without_textures(arm, tmp_path / "copy" / "arm.xml")
+    model, ref = mujoco.MjModel.from_xml_path(str(copy)), mujoco.MjModel.from_xml_string(servo)
+    assert (model.ntex, model.nmat) == (1, 3)  # the builtin texture stays, every material stays
+    assert np.array_equal(model.body_mass, ref.body_mass) and np.array_equal(model.body_inertia, ref.body_inertia)
+    assert model.ngeom == ref.ngeom + 2
+
+    out = tmp_path / "table"
+    argv = [str(tmp_path / "checkout"), "--out", str(out), *SHORT]
+    assert menagerie.main(argv) == 0
+    rec = _records(out)["vendor_textured/arm.xml"]
+    assert rec["status"] == "ran" and rec["dropped_textures"] == ["paint.png", "logo.png"]
+    robot = Path(rec["command"][rec["command"].index("--robot") + 1])
+    assert robot == menagerie.model_copy(out / rec["run_dir"]) and robot.is_file()
+    assert json.loads((out / rec["result"]).read_text())["ablf_over_pd"] == pytest.approx(
+        rec["summary"]["ablf_over_pd"])
+    note = _row((out / "menagerie_arms.md").read_text(), "vendor_textured/arm.xml")[-1]
+    assert "texture file(s) missing, textures dropped: paint.png, logo.png" in note
+    assert sorted(p.name for p in folder.iterdir()) == before  # nothing written into the checkout
+
+    def no_run(*a, **k):
+        raise AssertionError("an unchanged arm was rerun")
+
+    monkeypatch.setattr(menagerie, "_run", no_run)
+    assert menagerie.main(argv) == 0 and _records(out)["vendor_textured/arm.xml"]["resumed"]
 
 
 def _chain(prefix: str, n: int, kind: str = "hinge", tail: str = "") -> str:

@@ -10,7 +10,9 @@ Nothing of the Menagerie ships with torch-hri: fetch it yourself
 **Discovery.** Every folder ``CHECKOUT/*/`` holding ``*.xml`` files (``--only`` restricts the folders;
 ``--arms`` names files instead). ``scene*.xml`` files are never models, ``*mjx*`` and ``*_nohand``-style
 variants only when the folder has nothing else. Each remaining file is compiled (with ``--no-meshes``
-when any of its mesh files is missing, as the run will be) and checked by
+when any of its mesh files is missing, as the run will be; without the textures whose image files are
+missing, which only colour the visual geoms: the arm then runs from a copy of the file without them,
+``DIR/arms/<folder>/<stem>.notextures.xml``, its includes inlined and its asset folders absolute) and checked by
 :func:`torch_hri.robots.arm_spec.arm_spec`. Skipped, with the reason in the table's note: a model
 without joints, a floating base (a free joint: humanoids, quadrupeds, drones), a ball joint, a slide
 joint on the chain (a mobile base or linear axis), a second mechanism on the world (a bimanual model),
@@ -52,8 +54,10 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 import warnings
+import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Any, Optional, Sequence
 
@@ -68,7 +72,7 @@ from torch_hri.runs import prepare_run_dir, provenance, read_stamp
 
 from .arm_tracking import PandaTrackingConfig, robot_agnostic_config
 
-__all__ = ["Candidate", "discover", "probe", "arm_command", "summarise", "table", "main", "COMMAND",
+__all__ = ["Candidate", "discover", "probe", "arm_command", "model_copy", "summarise", "table", "main", "COMMAND",
            "SHORT_OVERRIDES", "DEFAULT_TIMEOUT_S", "RECORD_FORMAT"]
 
 #: the command as run.json and provenance record it
@@ -108,6 +112,7 @@ class Candidate:
     held_joints: list[str] = dataclasses.field(default_factory=list)
     continuous_joints: list[str] = dataclasses.field(default_factory=list)
     missing_meshes: int = 0  # mesh files the model names that are not on disk
+    missing_textures: list[str] = dataclasses.field(default_factory=list)  # texture files not on disk (dropped)
     others: list[str] = dataclasses.field(default_factory=list)  # the folder's other arm files
     slug: str = ""  # its folder under DIR/arms ("<folder>/<stem>"); empty: from the name
 
@@ -126,6 +131,98 @@ def _missing_meshes(path: Path) -> int:
     return sum(1 for mesh in spec.meshes if mesh.file and not _mesh_file(path, spec, mesh.file).is_file())
 
 
+# a <texture>'s image files: one, or the six faces of a cube map
+_TEXTURE_FILES = ("file", "fileright", "fileleft", "fileup", "filedown", "filefront", "fileback")
+
+
+def _expanded(path: Path) -> ET.Element:
+    """The MJCF tree of ``path`` with every ``<include>`` replaced by the children of its file's root
+    (include files are named relative to the main file's folder, as MuJoCo reads them)."""
+    root = ET.parse(path).getroot()
+
+    def expand(el: ET.Element, depth: int) -> None:
+        for i, child in reversed(list(enumerate(el))):
+            if child.tag == "include" and child.get("file"):
+                if depth > 20:
+                    raise ValueError(f"{path}: <include> nested more than 20 deep")
+                sub = ET.parse(path.parent / child.get("file")).getroot()
+                expand(sub, depth + 1)
+                el.remove(child)
+                for k, grand in enumerate(list(sub)):
+                    el.insert(i + k, grand)
+            else:
+                expand(child, depth)
+
+    expand(root, 0)
+    return root
+
+
+def _texture_dir(path: Path, spec: "mujoco.MjSpec") -> Path:
+    """The folder MuJoCo reads texture files from: the compiler's ``texturedir`` (or ``assetdir``) under
+    the model file's folder."""
+    return path.parent / (spec.texturedir or "")
+
+
+def _missing_texture_elements(path: Path, spec: "mujoco.MjSpec", root: ET.Element) -> list[tuple[ET.Element, str]]:
+    """``(texture element, its missing file)`` of each ``<texture>`` of the expanded tree ``root`` whose image
+    file is not on disk (a builtin texture has none)."""
+    folder, out = _texture_dir(path, spec), []
+    for tex in root.iter("texture"):
+        for attr in _TEXTURE_FILES:
+            f = tex.get(attr)
+            if not f:
+                continue
+            q = Path(Path(f).name if spec.strippath else f)
+            if not (q if q.is_absolute() else folder / q).is_file():
+                out.append((tex, f))
+                break
+    return out
+
+
+def _missing_textures(path: Path) -> list[str]:
+    """The image files of ``path``'s textures that are not on disk (MuJoCo cannot compile the model with them)."""
+    spec = mujoco.MjSpec.from_file(str(path))
+    if not len(spec.textures):
+        return []
+    return [f for _, f in _missing_texture_elements(path, spec, _expanded(path))]
+
+
+def _without_textures(path: Path, dest: Path) -> Path:
+    """Write to ``dest`` the MJCF ``path`` without its textures whose image files are missing: the textures
+    and every material's reference to them removed (they only colour visual geoms), ``<include>``s inlined,
+    the compiler's ``meshdir`` and ``texturedir`` made absolute (so that the meshes and the other textures
+    resolve from ``dest`` as they do from ``path``). Returns ``dest``."""
+    spec = mujoco.MjSpec.from_file(str(path))
+    root = _expanded(path)
+    gone = set()
+    for tex, f in _missing_texture_elements(path, spec, root):
+        # an unnamed texture is named after its file, as MuJoCo names it
+        gone.add(tex.get("name") or Path(tex.get("file") or f).stem)
+        for parent in root.iter():
+            if tex in list(parent):
+                parent.remove(tex)
+                break
+    for mat in root.iter("material"):
+        if mat.get("texture") in gone:
+            del mat.attrib["texture"]
+        for layer in [el for el in mat if el.tag == "layer" and el.get("texture") in gone]:
+            mat.remove(layer)
+    compilers = [el for el in root if el.tag == "compiler"]
+    if not compilers:
+        compilers = [ET.Element("compiler")]
+        root.insert(0, compilers[0])
+    for el in compilers:
+        for attr in ("assetdir", "meshdir", "texturedir"):
+            el.attrib.pop(attr, None)
+    compilers[0].set("meshdir", str((path.parent / (spec.meshdir or "")).resolve()))
+    compilers[0].set("texturedir", str(_texture_dir(path, spec).resolve()))
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    note = (f"<!-- {path.name} without the textures {', '.join(sorted(gone))} (their files are missing), "
+            f"written by torch-hri tracking menagerie from {path.resolve()} -->\n")
+    atomic_write_text(note + ET.tostring(root, encoding="unicode") + "\n", dest)
+    return dest
+
+
 def probe(path: str | Path, name: str | None = None) -> Candidate:
     """Compile ``path`` (without its meshes, else as the tracking run will) and classify it.
 
@@ -136,18 +233,24 @@ def probe(path: str | Path, name: str | None = None) -> Candidate:
     """
     path = Path(path)
     c = Candidate(path=path, name=name or f"{path.parent.name}/{path.name}")
-    try:
-        c.missing_meshes = _missing_meshes(path)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # the run itself warns about dropped meshes; a probe stays quiet
-            try:
-                # the structure is all a probe reads, and a checkout's humanoids carry megabytes of meshes
-                model = compile_mjcf_file(path, no_meshes=True, warn=False)
-            except ValueError:  # a body whose inertia comes from its meshes: compile it as the run will
-                model = compile_mjcf_file(path, no_meshes=c.missing_meshes > 0, warn=False)
-    except (ValueError, OSError) as e:
-        c.status, c.reason = "failed", _strip(f"MuJoCo cannot compile the model: {e}", path, c.name)
-        return c
+    with tempfile.TemporaryDirectory(prefix="torch_hri_menagerie_") as tmp:
+        src = path
+        try:
+            c.missing_meshes = _missing_meshes(path)
+            c.missing_textures = _missing_textures(path)
+            if c.missing_textures:  # compile what the run will: the copy without them
+                src = _without_textures(path, Path(tmp) / path.name)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # the run itself warns about dropped meshes; a probe stays quiet
+                try:
+                    # the structure is all a probe reads, and a checkout's humanoids carry megabytes of meshes
+                    model = compile_mjcf_file(src, no_meshes=True, warn=False)
+                except ValueError:  # a body whose inertia comes from its meshes: compile it as the run will
+                    model = compile_mjcf_file(src, no_meshes=c.missing_meshes > 0, warn=False)
+        except (ValueError, OSError, ET.ParseError) as e:
+            msg = _strip(f"MuJoCo cannot compile the model: {e}", src, c.name)
+            c.status, c.reason = "failed", _strip(msg, path, c.name)
+            return c
     kinds = [int(t) for t in model.jnt_type]
     names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint{j}" for j in range(model.njnt)]
     if not kinds:
@@ -240,17 +343,26 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def model_copy(run_dir: Path) -> Path:
+    """Where the run into ``run_dir`` of a file with missing texture files finds its copy without them."""
+    return run_dir.with_name(f"{run_dir.name}.notextures.xml")
+
+
 def arm_command(c: Candidate, run_dir: Path, args_tail: Sequence[str],
                 config: Optional[Path]) -> tuple[list[str], dict]:
     """The tracking run of candidate ``c`` into ``run_dir``: ``(argv, key)``. ``argv`` starts with this
     Python; ``key`` is what resume compares (the table name, the SHA-256 of the file and of ``config``,
-    the flags and ``--set`` list ``args_tail``, and ``--no-meshes`` when a mesh file is missing)."""
+    the flags and ``--set`` list ``args_tail``, and ``--no-meshes`` when a mesh file is missing; the
+    dropped texture files when some are missing, the run then being of :func:`model_copy`)."""
     flags = (["--no-meshes"] if c.missing_meshes else []) + list(args_tail)
-    argv = [sys.executable, "-m", "torch_hri.experiments.cli", "tracking", "--robot", str(c.path), *flags,
+    robot = model_copy(run_dir) if c.missing_textures else c.path
+    argv = [sys.executable, "-m", "torch_hri.experiments.cli", "tracking", "--robot", str(robot), *flags,
             *(["--config", str(config)] if config is not None else []), "--out", str(run_dir), "--overwrite"]
     # names and contents, not paths: a checkout moved elsewhere resumes, an edited file reruns
     key = {"arm": c.name, "sha256": _sha256(c.path), "args": flags,
            "config_sha256": None if config is None else _sha256(config)}
+    if c.missing_textures:
+        key["dropped_textures"] = sorted(c.missing_textures)
     return argv, key
 
 
@@ -389,6 +501,8 @@ def table(records: Sequence[dict], max_rate: Optional[float] = None) -> str:
         notes += _notes(r)
         if r.get("no_meshes"):
             notes.append("--no-meshes (mesh files missing)")
+        if r.get("dropped_textures"):
+            notes.append(f"texture file(s) missing, textures dropped: {', '.join(r['dropped_textures'])}")
         if r.get("others"):
             notes.append(f"other arm files here: {', '.join(r['others'])} (--arms runs them)")
         t = r.get("run_time_s")
@@ -430,7 +544,8 @@ def _slug(name: str) -> str:
 def _probe_record(c: Candidate) -> dict:
     return {"arm": c.name, "file": str(c.path), "status": c.status, "reason": c.reason, "n_dof": c.n_dof,
             "arm_joints": c.arm_joints, "held_joints": c.held_joints, "continuous_joints": c.continuous_joints,
-            "no_meshes": c.missing_meshes > 0, "others": c.others, "summary": None, "run_time_s": None}
+            "no_meshes": c.missing_meshes > 0, "dropped_textures": list(c.missing_textures), "others": c.others,
+            "summary": None, "run_time_s": None}
 
 
 def _read_json(path: Path) -> Optional[dict]:
@@ -454,12 +569,15 @@ def _run_arm(c: Candidate, out: Path, args_tail: Sequence[str], config: Optional
     if old is not None and old.get("key") == key and (
             (old.get("status") in ("ran", "partial") and (run_dir / "result.json").is_file())
             or (old.get("status") == "failed" and not retry_failed and not longer)):
-        old.update({k: rec[k] for k in ("file", "others", "no_meshes", "command", "run_dir", "log")}, resumed=True)
+        kept = ("file", "others", "no_meshes", "dropped_textures", "command", "run_dir", "log")
+        old.update({k: rec[k] for k in kept}, resumed=True)
         print(f"{tag} {c.name}: unchanged, kept ({old['status']}"
               + (f": {old['reason']}" if old.get("reason") else "") + ")", flush=True)
         return old
     print(f"{tag} {c.name} ({c.n_dof} joints{', gripper held' if c.held_joints else ''}"
-          f"{', --no-meshes' if c.missing_meshes else ''}): running tracking, timeout {timeout_s:g} s", flush=True)
+          f"{', --no-meshes' if c.missing_meshes else ''}"
+          f"{', without its missing textures' if c.missing_textures else ''}): running tracking, "
+          f"timeout {timeout_s:g} s", flush=True)
     try:
         stale = read_stamp(run_dir) if run_dir.is_dir() else None
     except ValueError:
@@ -468,6 +586,8 @@ def _run_arm(c: Candidate, out: Path, args_tail: Sequence[str], config: Optional
         # an earlier command's run: if this one is refused or killed before it claims the folder, no old
         # result.json may sit there looking like this command's
         shutil.rmtree(run_dir)
+    if c.missing_textures:
+        _without_textures(c.path, model_copy(run_dir))
     rc, wall = _run(argv, log, timeout_s)
     rec.update(run_time_s=wall, exit_status=rc, timed_out=rc is None, timeout_s=timeout_s, resumed=False)
     result = _read_json(run_dir / "result.json") if rc in (0, EXIT_PARTIAL) else None

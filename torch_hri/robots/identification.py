@@ -175,6 +175,7 @@ class InertialFit:
     scale: Tensor
 
     def inertials(self) -> tuple[Tensor, Tensor, Tensor]:
+        """(mass (n,), com (n, 3), inertia about the COM (n, 3, 3)) of the fitted π."""
         return inertials_from_parameters(self.pi)
 
 
