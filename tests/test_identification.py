@@ -189,3 +189,27 @@ def test_demo_identification_shrinks_the_model_error(panda):
     assert e_id < 0.25 * e_file, (float(e_id), float(e_file))
     assert max(s["max_abs_q_dev_rad"]) < cfg.identification.amplitude + 0.01
     assert r.model is not panda and np.array_equal(panda._mass, Panda(build_chain=False)._mass)
+
+
+@pytest.mark.slow
+def test_an_inconsistent_fit_is_not_used_and_says_why(panda, monkeypatch):
+    """A fit that is not physically consistent leaves the file's model in place, with the reason."""
+    import torch_hri.hri.identification as hid
+
+    real = idf.fit_inertial_parameters
+
+    def broken(*a, **k):
+        return dataclasses.replace(real(*a, **k), consistent=False)
+
+    monkeypatch.setattr(hid.idf, "fit_inertial_parameters", broken)
+    cfg = load_config(HRIDemoConfig, "configs/hri_demo.yaml", ["identification.duration=4", "output.progress=false"])
+    plant = MujocoPlant(1, perturbation=cfg.plant.perturbation(), seed=cfg.plant.seed)
+    r = identify_model(cfg, panda, plant)
+    assert not r.used and r.model is panda and "physically consistent" in r.summary()["reason"]
+
+
+def test_round_significant_keeps_ten_digits():
+    x = torch.tensor([0.0, 1.23456789012345, -9.87654321098765e-7, 4.5e3], dtype=F64)
+    y = idf.round_significant(x, 10)
+    assert y[0] == 0 and torch.allclose(y, x, rtol=1e-9, atol=0)
+    assert float(y[1]) == 1.234567890 and float(y[3]) == 4500.0

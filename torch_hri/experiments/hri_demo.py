@@ -191,7 +191,11 @@ def build_result(res: DoubleLoopResult, cfg: HRIDemoConfig, wall_s: float, robot
     out["sensing"] = {"enabled": cfg.sensing.enabled}
     out["force_sensor"] = m["force_sensor"]  # the raw measured force against F_true, collect phase
     if "model_identification" in m:  # identification.enabled: the nominal model fitted before the run
-        out["model_identification"] = m["model_identification"]
+        mi = out["model_identification"] = m["model_identification"]
+        if not mi["used"]:  # the run went on with the file's model: say so where a reader looks
+            out.setdefault("warnings", []).append(
+                f"identification: the identified model was not used ({mi['reason']}); the controller and the force "
+                f"estimate ran on the model file's links")
     out["exploration_rms_N"] = m["exploration_rms_N"]
     out["exploration_peak_N"] = m.get("exploration_peak_N")
     if "command" in m:
@@ -512,6 +516,18 @@ def write_report(out: Path, result: dict, figures: list[str], extra: list[str]) 
                       f"`opfb.unreliable_reasons`); the command exited with status {EXIT_PARTIAL}.", ""]
         lines += [f"- {' '.join(str(w).split())}" for w in ws] if ws else ["none"]
         lines += [""]
+    mi = result.get("model_identification")
+    if mi is not None:
+        import math
+
+        norm = lambda v: math.sqrt(sum(x * x for x in v))  # noqa: E731
+        ratio = norm(mi["torque_rms_identified_Nm"]) / max(norm(mi["torque_rms_file_Nm"]), 1e-12)
+        lines += ["## Nominal model", "",
+                  (f"Identified from {mi['duration_s']:g} s of joint excitation with nothing touching, before the run: "
+                   f"held-out joint-torque error {ratio:.2f}× the model file's; " +
+                   ("the controller and the force estimate use it." if mi["used"] else
+                    f"**not used** ({mi['reason']}): they use the model file's.")
+                   + " (result.json: `model_identification`; docs/sensing.md)"), ""]
     lines += extra
     if figures:  # each figure with its one-line caption under it (figure_captions)
         caps = figure_captions(result)

@@ -32,7 +32,8 @@ from torch import Tensor
 from . import rigid_body as rb
 
 __all__ = ["N_PARAM", "inertial_parameters", "inertials_from_parameters", "model_parameters", "model_armature", "regressor",
-           "with_inertials", "zero_phase_lowpass", "InertialFit", "fit_inertial_parameters", "prior_scales"]
+           "with_inertials", "zero_phase_lowpass", "InertialFit", "fit_inertial_parameters", "prior_scales",
+           "round_significant"]
 
 #: standard inertial parameters per link: m, h (3), I_o (6)
 N_PARAM = 10
@@ -206,7 +207,8 @@ def _consistent(pi: Tensor) -> bool:
 
 
 def fit_inertial_parameters(Y: Tensor, tau: Tensor, pi_prior: Tensor, prior_std: Tensor, *,
-                            sigma0: float = 0.1, iterations: int = 3, rel_std: float = 0.3) -> InertialFit:
+                            sigma0: float = 0.1, iterations: int = 3, rel_std: float = 0.3,
+                            digits: int = 10) -> InertialFit:
     """Maximum a posteriori π of ``tau`` (S, n) = Y (S, n, 10 n) π + o + e, e ~ N(0, σ_j²) per joint, o free.
 
     Two stages, because a local excitation determines only some combinations of π and a prior that stays at the
@@ -217,8 +219,9 @@ def fit_inertial_parameters(Y: Tensor, tau: Tensor, pi_prior: Tensor, prior_std:
        do not determine follows the link's fitted scale and stays physical.
 
     Where stage 2's π is not physically consistent, stage 1's (consistent while every s > 0) is returned.
-    σ starts at ``sigma0`` and is re-estimated from the residuals ``iterations`` times per stage. Raises
-    ValueError on mismatched shapes."""
+    σ starts at ``sigma0`` and is re-estimated from the residuals ``iterations`` times per stage. π and the offsets
+    are rounded to ``digits`` significant digits (far below any fit's uncertainty), so that the same data give the
+    same numbers to the bit. Raises ValueError on mismatched shapes."""
     S, n = tau.shape
     p = pi_prior.numel()
     if Y.shape != (S, n, p) or prior_std.shape != pi_prior.shape or pi_prior.shape != (n, N_PARAM):
@@ -241,6 +244,17 @@ def fit_inertial_parameters(Y: Tensor, tau: Tensor, pi_prior: Tensor, prior_std:
     if not consistent and bool((x1[:n] > 0).all()):
         pi, x = centre.reshape(n, N_PARAM), torch.cat([centre, x1[n:]])
         consistent = True
+    # LAPACK's least squares can differ in the last bits from run to run (its kernels depend on memory alignment);
+    # rounding to `digits` significant digits makes the same data give the same model, so its consumers (a cached
+    # compiled step keyed on the model's values, an export that repeats the identification) see one model
+    pi, x = round_significant(pi, digits), round_significant(x, digits)
     res = tau - (A @ x)
     return InertialFit(pi=pi, offset=x[p:].clone(), sigma=sigma, residual_rms=res.pow(2).mean(0).sqrt(),
                        consistent=consistent, iterations=it, scale=x1[:n].clone())
+
+
+def round_significant(x: Tensor, digits: int) -> Tensor:
+    """``x`` rounded to ``digits`` significant decimal digits, elementwise (zeros stay zero)."""
+    mag = torch.where(x == 0, torch.ones_like(x), x.abs())
+    scale = torch.pow(10.0, digits - 1 - torch.floor(torch.log10(mag)))
+    return torch.round(x * scale) / scale
