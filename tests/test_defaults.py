@@ -40,8 +40,15 @@ def test_rules_match_an_independent_computation(name, dt):
     ka = arm.spec.q_home - (arm.spec.q_min + 0.05)
     kb = (arm.spec.q_max - 0.05) - arm.spec.q_home
     lam = np.minimum(200.0, (0.3 / lag) ** 2 * m / K2)
+    # one z1 gain for both learned laws: the larger of the unmatched rules' (ABLF min(λ, 50 k_a k_b), comparator
+    # min(λ, 50)); the comparator's k is it, the ABLF's k_i gives it at home
+    z1 = np.maximum(np.minimum(lam, 50.0 * ka * kb), np.minimum(lam, 50.0))
+    np.testing.assert_allclose(g.k.numpy(), z1, rtol=1e-10)
+    np.testing.assert_allclose(g.k_i.numpy(), z1 / (ka * kb), rtol=1e-10)
+    # every k_a k_b exceeds 1 rad² at home on both arms: the ABLF's k_i is the unmatched rule's
+    assert (ka * kb > 1).all()
     np.testing.assert_allclose(g.k_i.numpy(), np.minimum(50.0, lam / (ka * kb)), rtol=1e-10)
-    # the linearised ABLF joint loop at home: natural frequency within φ / τ_lag, effective gain ≤ λ_1
+    # the linearised joint loop at home: natural frequency within φ / τ_lag, effective gain ≤ λ_1
     omega = np.sqrt(g.K2.numpy() * g.k_i.numpy() * ka * kb / m)
     assert (omega * lag <= 0.3 + 1e-9).all() and (g.k_i.numpy() * ka * kb <= 200 + 1e-9).all()
     assert (adaptation_gain_scale(arm).numpy() == 1.0).all()  # both arms: every joint at least 0.1 kg m^2

@@ -29,7 +29,8 @@ def test_short_run_writes_the_contract(tmp_path):
         assert len(m["max_torque_rate"]) == 7 and m["torque_rate_violations"] == 0, name
         assert m["velocity_limit_violations"] == 0 and max(m["max_torque_rate"]) < 1000.0, name
     assert res["sensing"]["enabled"] is True and res["sensing"]["rate_limiter"] is True
-    # the ordering after 0.3 s with sensing (measured: pd 1.4e-3, pid 8.9e-4, adaptive_nn 1.6e-4, ablf_nn 2.6e-4 rad)
+    # the ordering after 0.3 s with sensing (measured with the matched learned gains: pd 1.4e-3, pid 8.9e-4,
+    # adaptive_nn 1.450e-4, ablf_nn 1.454e-4, ablf_no_nn 2.35e-4 rad)
     e = {k: v["average_error"] for k, v in res["controllers"].items()}
     assert e["adaptive_nn"] < 0.5 * e["pid"] and e["pid"] < e["pd"]
     assert e["ablf_nn"] <= 0.4 * e["pd"]

@@ -329,6 +329,24 @@ def test_missing_visual_mesh_is_dropped_with_a_warning():
         MujocoPlant(1, path=path, kinematics=arm)
 
 
+def test_a_primitive_sized_from_a_missing_mesh_goes_with_it(tmp_path):
+    """A capsule fitted to a mesh (``type="capsule" mesh="…"``, as some vendors' collision classes do) cannot be
+    sized without the mesh: it is dropped with the mesh geoms (its body has an <inertial>, so nothing changes
+    the dynamics), where MuJoCo alone refuses the file."""
+    text = (ARMS / "missing_visual_mesh.xml").read_text().replace(
+        '<geom class="visual" mesh="link2_visual"/>',
+        '<geom class="visual" mesh="link2_visual"/><geom name="fitted" type="capsule" mesh="link2_visual" group="3"/>')
+    path = tmp_path / "fitted.xml"
+    path.write_text(text.replace('meshdir="meshes"', f'meshdir="{ARMS / "meshes"}"'))
+    with pytest.raises(ValueError):
+        mujoco.MjModel.from_xml_path(str(path))  # what MuJoCo says without the mesh file
+    with pytest.warns(UserWarning, match="dropped the 3 visual"):
+        arm = SerialArm.from_file(path)
+    ref = compile_mjcf_file(ARMS / "missing_visual_mesh.xml", no_meshes=True)
+    assert arm.model.ngeom == 1 and arm.model.body_mass.tolist() == ref.body_mass.tolist()
+    assert compile_mjcf_file(path, no_meshes=True).ngeom == 1
+
+
 def test_missing_mesh_that_carries_inertia_is_refused():
     path = ARMS / "missing_inertia_mesh.xml"
     with pytest.raises(ValueError) as e:

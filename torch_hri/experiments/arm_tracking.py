@@ -276,7 +276,11 @@ def robot_agnostic_config() -> PandaTrackingConfig:
 def resolve_config(cfg: PandaTrackingConfig, robot, dt: float) -> tuple[PandaTrackingConfig, dict]:
     """A copy of ``cfg`` with every null per-joint value replaced by its model-derived default
     (:func:`torch_hri.inner.defaults.derive_gains` at the control period ``dt``), and a record of what
-    was derived (``{key: values}``). Explicit values must have ``robot.n_dof`` entries. Every
+    was derived (``{key: values}``). The two learned laws of each settings block share their gains near
+    z1 = 0: ``adaptive_nn.k`` = ``ablf.k_i`` · k_a k_b at home (the eq. 39 bounds,
+    :func:`~torch_hri.inner.defaults.home_bounds`) and one K2; where one of a pair is set and the other
+    null, the null one follows the set one, and where both are null both come from
+    :func:`~torch_hri.inner.defaults.z1_gain`. Explicit values must have ``robot.n_dof`` entries. Every
     controller's gains are then checked on the arm's own linearised loop (:func:`check_gain_stability`):
     derived gains that fail are scaled down (the record holds the values used), explicit ones only
     reported; ``derived["stability"]`` is that check's record.
@@ -284,7 +288,7 @@ def resolve_config(cfg: PandaTrackingConfig, robot, dt: float) -> tuple[PandaTra
     Raises:
         ValueError: a per-joint list of the wrong length (naming the key).
     """
-    from torch_hri.inner.defaults import derive_continuous_bound, derive_gains
+    from torch_hri.inner.defaults import derive_continuous_bound, derive_gains, home_bounds
 
     cfg = copy.deepcopy(cfg)
     n = robot.n_dof
@@ -299,6 +303,12 @@ def resolve_config(cfg: PandaTrackingConfig, robot, dt: float) -> tuple[PandaTra
             derived[key] = note or [float(f"{v:.6g}") for v in vals]
         elif len(cur) != n:
             raise ValueError(f"{key}: expected {n} values (one per joint of the robot), got {len(cur)}")
+
+    def follow(src, src_leaf: str, src_key: str, dst, dst_leaf: str, dst_key: str, convert) -> None:
+        # a null gain of the matched pair takes convert(the other's explicit value)
+        if getattr(src, src_leaf) is not None and getattr(dst, dst_leaf) is None:
+            fill(src, src_leaf, src_key, [])  # only checks the explicit list's length
+            fill(dst, dst_leaf, dst_key, convert(getattr(src, src_leaf)))
 
     def gains(margin: float, cb: float | None = None):
         nonlocal g
@@ -328,15 +338,25 @@ def resolve_config(cfg: PandaTrackingConfig, robot, dt: float) -> tuple[PandaTra
     fill(cfg.pid, "K_I", "pid.K_I", lambda: gains(m0, c0).K_I.tolist())
     for name in ("paper", "tuned"):
         st = getattr(cfg, name)
-        mg, cg = st.ablf.bound_margin, st.ablf.continuous_bound
-        fill(st.ablf, "k_i", f"{name}.ablf.k_i", lambda: gains(mg, cg).k_i.tolist())
-        fill(st.ablf, "K2", f"{name}.ablf.K2", lambda: gains(mg, cg).K2.tolist())
-        if st.ablf.bounds == "constant":  # with joint-limit bounds k_a, k_b stay null: they are not used
+        ab, an = st.ablf, st.adaptive_nn
+        mg, cg = ab.bound_margin, ab.continuous_bound
+        # the two learned laws share their gains near z1 = 0 (torch_hri.inner.defaults): the ABLF's k_i k_a k_b at
+        # home = the comparator's k, the same K2; a null one of a pair follows the other's explicit value
+        ka, kb = home_bounds(robot, mg, cg)
+        kakb = (ka * kb).tolist()
+        ki, k, K2a, K2n = (f"{name}.ablf.k_i", f"{name}.adaptive_nn.k", f"{name}.ablf.K2", f"{name}.adaptive_nn.K2")
+        follow(ab, "k_i", ki, an, "k", k, lambda v: [x * p for x, p in zip(v, kakb)])
+        follow(an, "k", k, ab, "k_i", ki, lambda v: [x / p for x, p in zip(v, kakb)])
+        follow(ab, "K2", K2a, an, "K2", K2n, list)
+        follow(an, "K2", K2n, ab, "K2", K2a, list)
+        fill(ab, "k_i", f"{name}.ablf.k_i", lambda: gains(mg, cg).k_i.tolist())
+        fill(ab, "K2", f"{name}.ablf.K2", lambda: gains(mg, cg).K2.tolist())
+        if ab.bounds == "constant":  # with joint-limit bounds k_a, k_b stay null: they are not used
             limits = "the distance from the reference to the margined joint limits along the task"
-            fill(st.ablf, "k_a", f"{name}.ablf.k_a", [math.inf] * n, limits)
-            fill(st.ablf, "k_b", f"{name}.ablf.k_b", [math.inf] * n, limits)
-        fill(st.adaptive_nn, "k", f"{name}.adaptive_nn.k", lambda: gains(mg, cg).k.tolist())
-        fill(st.adaptive_nn, "K2", f"{name}.adaptive_nn.K2", lambda: gains(mg, cg).K2.tolist())
+            fill(ab, "k_a", f"{name}.ablf.k_a", [math.inf] * n, limits)
+            fill(ab, "k_b", f"{name}.ablf.k_b", [math.inf] * n, limits)
+        fill(an, "k", f"{name}.adaptive_nn.k", lambda: gains(mg, cg).k.tolist())
+        fill(an, "K2", f"{name}.adaptive_nn.K2", lambda: gains(mg, cg).K2.tolist())
     derived["stability"] = check_gain_stability(cfg, robot, dt, derived)
     return cfg, derived
 
@@ -351,12 +371,14 @@ def check_gain_stability(cfg: PandaTrackingConfig, robot, dt: float, derived: di
     """Check the gains of a resolved ``cfg`` on ``robot``'s own linearised closed loop at home and scale the
     derived ones that fail (:func:`torch_hri.inner.stability.stable_gains`), in place: ``cfg``'s values and
     ``derived``'s record of them. A controller with a config-set key (a key not in ``derived``; for pid:
-    ``pid.K_I``) is only checked. The loop's lag is ``cfg.sensing``'s: the one-sample command delay and the
-    torque low-pass when on (none when sensing is off); the ABLF is linearised about the eq. 39 bounds at
-    home (with ``bounds: constant`` the joint-limit distances, which the constant bounds never exceed).
+    ``pid.K_I``) is only checked. The ABLF and the adaptive NN of a settings block are slowed together (one
+    scale, the smaller: their matched gains near z1 = 0 stay matched; ``tied`` in their records). The
+    loop's lag is ``cfg.sensing``'s: the one-sample command delay and the torque low-pass when on (none
+    when sensing is off); the ABLF is linearised about the eq. 39 bounds at home (with ``bounds:
+    constant`` the joint-limit distances, which the constant bounds never exceed).
 
     Returns the result.json record ``{"rho_max", "mass_margin", "loop": {...}, "controllers": {name:
-    {rho, rho_light, rho_rule, scale, rho_after, rho_light_after, passed, explicit}}}``, names ``pd``,
+    {rho, rho_light, rho_rule, scale, rho_after, rho_light_after, passed, explicit, tied}}}``, names ``pd``,
     ``pid``, ``tuned.ablf``, ``tuned.adaptive_nn``, ``paper.ablf``, ``paper.adaptive_nn``.
     """
     from torch_hri.inner.defaults import home_bounds
@@ -389,8 +411,9 @@ def check_gain_stability(cfg: PandaTrackingConfig, robot, dt: float, derived: di
             ab = getattr(cfg, block).ablf
             ka, kb = home_bounds(robot, ab.bound_margin, ab.continuous_bound)
             pinv = ab.pinv
+        tied = [] if block is None else [list(names)]  # the matched learned pair is slowed together
         out, rec = stable_gains(robot, dt, gains, k_a=ka, k_b=kb, explicit=explicit, delay_steps=delay,
-                                cutoff_hz=cutoff, pinv=pinv)
+                                cutoff_hz=cutoff, pinv=pinv, tied=tied)
         for name, ks in keys.items():
             if rec[name]["explicit"]:
                 continue

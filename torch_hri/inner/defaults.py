@@ -19,17 +19,28 @@ home pose q_h: the joint inertia m_i = M(q_h)_ii (armature included) and the tor
   lag allows. τ_lag = 2.5 dt + 1/(2π f_c) is the lag of a sampled loop with a one-sample command delay
   (1.5 dt of hold and computation, 1 dt of delay) and libfranka's f_c = 100 Hz command filter -- the
   ``sensing`` defaults; 4.1 ms at 1 kHz, 6.6 ms at 500 Hz.
-- ``adaptive_nn.k`` (1/s): k = k_z1 = 50 for every joint, the paper's value (α = q̇_r − k z1 is kinematic).
-- ``ablf.k_i``: the ABLF virtual control (eq. 35) is α = q̇_r − k_i (k_a + z1)(k_b − z1) z1, so near
-  z1 = 0 its gain is k_i k_a k_b, which grows with the square of the joint range (the bounds of eq. 39
-  are the distances to the joint limits). k_i is scaled so that this effective gain at home stays
-  at most λ_1::
+- ``ablf.k_i`` and ``adaptive_nn.k``: one linearised z1 gain per joint, shared by both learned laws so that
+  they compare fairly (the same gains near z1 = 0, the same K2 and the same network: the barrier is then
+  the only difference). The ABLF virtual control (eq. 35) is α = q̇_r − k_i (k_a + z1)(k_b − z1) z1, so
+  near z1 = 0 its gain is k_i k_a k_b, which grows with the square of the joint range (the bounds of eq. 39
+  are the distances to the joint limits); the barrier-free comparator's is α = q̇_r − k z1. Both get::
 
-      k_i = min(k_z1, λ_1 / (k_a(q_h) k_b(q_h)), λ_lag,i / (k_a(q_h) k_b(q_h))),   λ_1 = 200 1/s
+      g_i = min(λ_i, k_z1 · max(1, k_a(q_h) k_b(q_h))),   λ_i = min(λ_1, λ_lag,i),   λ_1 = 200 1/s
+      adaptive_nn.k = g_i,   ablf.k_i = g_i / (k_a(q_h) k_b(q_h))
 
   where λ_lag,i = (φ / τ_lag)² m_i / K2_i, φ = 0.3 rad, keeps the natural frequency of the
-  linearised ABLF joint loop, ω_i = √(K2_i k_i k_a k_b / m_i), at φ / τ_lag: at most 0.3 rad of phase
-  lost to the lag at ω_i
+  linearised joint loop, ω_i = √(K2_i g_i / m_i), at φ / τ_lag: at most 0.3 rad of phase lost to the
+  lag at ω_i. g_i is, per joint, the larger of the two gains these rules gave before they were matched,
+  the ABLF's min(λ_i, k_z1 k_a k_b) (k_i ≤ k_z1 = 50, the paper's value) and the comparator's
+  min(λ_i, k_z1), so neither law is slowed on any joint except where the lag rule asks for it
+  (λ_i < k_z1, possible only for τ_lag above 7.2 ms: K2_i ≤ m_i / (4 τ_lag) gives λ_lag,i ≥ 4φ² / τ_lag),
+  and the ABLF's k_i exceeds k_z1 only on a joint with k_a k_b < 1 rad² at home. On the
+  Panda and the UR5e every k_a k_b at home exceeds 1, so the ABLF's k_i is what the unmatched rule gave
+  (k_i = min(k_z1, λ_i / (k_a k_b))) and the comparator's k rises from k_z1 to the ABLF's gain
+  (Panda: g ≈ [200, 147, 196, 105, 140, 149, 104] 1/s). The match holds at home: with the
+  time-varying bounds of eq. 39 the ABLF's gain k_i k_a(q_r) k_b(q_r) follows the reference along the
+  task (it is largest where q_r is mid-range), the comparator's stays g. The stability check below
+  slows the pair by one common factor, so the match survives it.
 
   (k_i = 50 gives 100-400 1/s on the Panda's joints; a UR-class ±2π joint gets k_i ≈ 2-5. Without the
   scaling its z1 loop runs at ~2000 1/s, and with the realistic encoder and velocity noise of the
@@ -43,7 +54,7 @@ home pose q_h: the joint inertia m_i = M(q_h)_ii (armature included) and the tor
   continuous joint's envelope (and its ABLF gain k_i k_a k_b below) is as wide as its neighbours',
   capped at π (an error beyond π is closer the other way round); √(λ_1 / k_z1) = 2 rad when no
   joint is limited (the bound at which the k_z1-capped ABLF gain k_z1 k² reaches λ_1). In the
-  k_i rule below k_a = k_b = that bound on a continuous joint.
+  rule for g above k_a = k_b = that bound on a continuous joint.
 - ``ablf.k_a``, ``ablf.k_b`` (only used with ``bounds: constant``): +∞, i.e. the distance from the
   reference to the margined joint limits along the task; the default ``bounds: joint_limits``
   (eq. 39) derives the bounds from the joint limits directly.
@@ -77,8 +88,8 @@ import dataclasses
 
 import torch
 
-__all__ = ["GainRules", "DerivedGains", "derive_gains", "derive_continuous_bound", "home_bounds", "adaptation_gain_scale",
-           "scaled_gamma", "M_REF"]
+__all__ = ["GainRules", "DerivedGains", "derive_gains", "derive_continuous_bound", "home_bounds", "z1_gain",
+           "adaptation_gain_scale", "scaled_gamma", "M_REF"]
 
 #: kg·m², the joint inertia at and above which the network adapts with the configured gain
 M_REF = 0.1
@@ -93,7 +104,7 @@ class GainRules:
     zeta: float = 1.0  # PD damping ratio
     kappa_i: float = 10.0  # K_I / K
     c2: float = 0.46  # s, K2 / τ_max
-    k_z1: float = 50.0  # 1/s, z1 gain
+    k_z1: float = 50.0  # 1/s, z1 gain (the paper's k_i = 50; z1_gain)
     lambda_1: float = 200.0  # 1/s, largest effective ABLF z1 gain k_i k_a k_b at home
     phase: float = 0.3  # rad, phase the ABLF joint loop may lose to the loop's lag
     filter_hz: float = 100.0  # Hz, the command low-pass assumed in the lag (libfranka's)
@@ -107,8 +118,8 @@ class DerivedGains:
     D: torch.Tensor
     K_I: torch.Tensor
     K2: torch.Tensor
-    k: torch.Tensor  # adaptive NN z1 gain
-    k_i: torch.Tensor  # ABLF z1 gain
+    k: torch.Tensor  # adaptive NN z1 gain = the ABLF's k_i k_a k_b at home (z1_gain)
+    k_i: torch.Tensor  # ABLF z1 gain: k / (k_a k_b) at home
     inertia: torch.Tensor  # m_i = M(q_home)_ii
     torque_limit: torch.Tensor
 
@@ -151,11 +162,24 @@ def derive_gains(robot, dt: float, bound_margin: float = 0.05, rules: GainRules 
     D = 2.0 * r.zeta * torch.sqrt(K * m)
     lag = 2.5 * dt + 1.0 / (2.0 * torch.pi * r.filter_hz)
     K2 = torch.minimum(r.c2 * tau, m / (4.0 * lag))
-    k = torch.full_like(m, r.k_z1)
     ka, kb = home_bounds(robot, bound_margin, continuous_bound, r)
     lam = torch.minimum(torch.full_like(m, r.lambda_1), (r.phase / lag) ** 2 * m / K2)
-    k_i = torch.clamp(lam / (ka * kb), max=r.k_z1)
+    k = z1_gain(ka, kb, lam, r.k_z1)  # the linear z1 gain both learned laws share (module docstring)
+    # the ABLF's k_i k_a k_b = k at home; where k_a k_b >= 1 that is min(k_z1, λ/(k_a k_b)), formed as such so the
+    # gains a run had before the comparator was matched stay the same to the bit
+    k_i = torch.where(ka * kb >= 1.0, torch.clamp(lam / (ka * kb), max=r.k_z1), k / (ka * kb))
     return DerivedGains(K=K, D=D, K_I=r.kappa_i * K, K2=K2, k=k, k_i=k_i, inertia=m, torque_limit=tau)
+
+
+def z1_gain(k_a, k_b, lam, k_z1: float = GainRules.k_z1) -> torch.Tensor:
+    """g = min(λ, k_z1 · max(1, k_a k_b)): (n,), the linearised z1 gain (1/s) that ``adaptive_nn.k`` and the
+    ABLF's k_i k_a k_b share at home (module docstring): per joint the larger of the unmatched ABLF gain
+    min(λ, k_z1 k_a k_b) and the comparator's min(λ, k_z1). ``k_a``, ``k_b``: the bounds at home
+    (:func:`home_bounds`); ``lam``: the cap λ_i (n,) or scalar."""
+    ka = torch.as_tensor(k_a, dtype=torch.float64)
+    kb = torch.as_tensor(k_b, dtype=torch.float64)
+    lam = torch.as_tensor(lam, dtype=torch.float64)
+    return torch.minimum(lam, k_z1 * torch.clamp(ka * kb, min=1.0))
 
 
 def home_bounds(robot, bound_margin: float = 0.05, continuous_bound: float | None = None,

@@ -246,7 +246,7 @@ def rho_max_for(dt: float, decay_min: float = DECAY_MIN) -> float:
 def stable_gains(robot, dt: float, gains: Mapping[str, Mapping], *, k_a=None, k_b=None,
                  explicit: Iterable[str] = (), rho_max: Optional[float] = None, mass_margin: float = MASS_MARGIN,
                  delay_steps: int = 1, cutoff_hz: Optional[float] = 100.0, damping: bool = True,
-                 pinv: str = "damped", s_min: float = 1e-4) -> tuple[dict, dict]:
+                 pinv: str = "damped", s_min: float = 1e-4, tied: Iterable[Iterable[str]] = ()) -> tuple[dict, dict]:
     """Gains whose linearised loop on ``robot``'s own M(q_h) passes the check below, and what was found.
 
     The check: ρ ≤ ρ_max on the model's M and on a plant ``mass_margin`` times as heavy (0.7: a plant
@@ -254,8 +254,9 @@ def stable_gains(robot, dt: float, gains: Mapping[str, Mapping], *, k_a=None, k_
     draws; a lighter arm is the dangerous direction, the same gains acting on less inertia), ρ_max = ``rho_max`` or, when
     None, :func:`rho_max_for` (dt): every mode decays at least e-fold per second. Why these numbers:
     the shipped Panda's derived gains pass unchanged (1 ms, the sensing defaults: ρ = 0.9907 PD,
-    0.9977 PID, 0.9969 ABLF, 0.9949 adaptive NN; the slowest, the PID's integral, decays at 2.3/s,
-    2.3 times ρ_max's rate; at 0.7 M 0.9914, 0.9968, 0.9956, 0.9926). The slow modes of a sound loop
+    0.9977 PID, 0.9969 ABLF, 0.9969 adaptive NN, whose gains match the ABLF's near z1 = 0 (0.9949 with
+    the unmatched k = 50); the slowest, the PID's integral, decays at 2.3/s, 2.3 times ρ_max's rate;
+    at 0.7 M 0.9914, 0.9968, 0.9956, 0.9956). The slow modes of a sound loop
     sit close to 1 at a 1 kHz sample (e^{−σ dt}), so ρ_max must be too; the margin against the
     lag-driven oscillation that destabilises the per-joint rule on a coupled arm is the lighter plant.
 
@@ -270,6 +271,11 @@ def stable_gains(robot, dt: float, gains: Mapping[str, Mapping], *, k_a=None, k_
         explicit: the names whose gains the config set (any of their keys): only checked and
             reported, never scaled (explicit values win).
         pinv: the ABLF's (z2ᵀ)⁺ mode (:func:`equivalent_pd`); s_min: the smallest stiffness factor tried.
+        tied: groups of names (not ``pd``/``pid``) that are slowed together: each non-explicit member ends
+            with the smallest scale found for the non-explicit members of its group (the ABLF and the
+            barrier-free adaptive NN, whose derived gains match near z1 = 0, stay matched: their k_i k_a k_b
+            and k, and their K2, all scale by √s). A member scaled further than its own search asked is
+            re-checked at that scale; its record says ``"tied"``: the group's names.
 
     A controller that fails is slowed by :func:`scale_gains` with the largest stiffness factor s ≤ 1 found
     that passes: a geometric scan down from 1 (s ← s/√2) to the first passing s, then bisection between it
@@ -331,6 +337,24 @@ def stable_gains(robot, dt: float, gains: Mapping[str, Mapping], *, k_a=None, k_
                         "passed": bool(max(r1) <= rmax), "explicit": fixed}
         if kind == "pid":
             record[name]["K_I_scale"] = _rounded(ki_scale)
+    for group in tied:
+        group = [name for name in group if name in gains]
+        free = [name for name in group if name not in explicit]
+        if not free:
+            continue
+        s = min(scales[name] for name in free)
+        for name in group:
+            record[name]["tied"] = list(group)
+            if name in explicit or scales[name] == s:
+                continue
+            kind = name.rsplit(".", 1)[-1]
+            if kind in ("pd", "pid"):
+                raise ValueError(f"tied: {name!r} cannot be tied (pd and pid share pd's gains)")
+            g = scale_gains(kind, {k: _f64(v) for k, v in gains[name].items()}, s)
+            r1 = worst(name, g)
+            out[name], scales[name] = g, s
+            record[name].update(scale=_rounded(s), rho_after=_rounded(r1[0]), rho_light_after=_rounded(r1[1]),
+                                passed=bool(max(r1) <= rmax))
     return out, record
 
 

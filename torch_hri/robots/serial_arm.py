@@ -131,7 +131,7 @@ def compile_mjcf_file(path: str | Path, *, no_meshes: bool = False, warn: bool =
 
     When every mesh file is there (and ``no_meshes`` is false) this is ``MjModel.from_xml_path``. A
     missing mesh whose geoms carry no inertia (:func:`_carries_inertia`: visual geoms) is dropped with
-    its geoms (``mujoco.MjSpec``), with one ``warnings.warn`` line naming the files; ``no_meshes=True``
+    its geoms (``mujoco.MjSpec``; a primitive geom sized from the mesh, ``type="capsule" mesh="…"``, too), with one ``warnings.warn`` line naming the files; ``no_meshes=True``
     drops every mesh and mesh geom deliberately (no warning; a body whose inertia came only from its
     meshes then fails to compile, one line). ``warn=False``: no warning (the caller compiled the same
     file before and warned already, e.g. the plant of the controllers' model).
@@ -155,7 +155,10 @@ def compile_mjcf_file(path: str | Path, *, no_meshes: bool = False, warn: bool =
     mesh_type = int(mujoco.mjtGeom.mjGEOM_MESH)
     drop_meshes = list(spec.meshes) if no_meshes else [mesh for mesh in spec.meshes if mesh.name in missing]
     names = {mesh.name for mesh in drop_meshes}
-    geoms = [g for g in spec.geoms if int(g.type) == mesh_type and (no_meshes or g.meshname in names)]
+    # a primitive that names a mesh is sized from it (MuJoCo fits the capsule or box to the mesh): without the
+    # mesh it cannot compile, so it goes with the mesh geoms, under the same inertia rule
+    geoms = [g for g in spec.geoms if (int(g.type) == mesh_type or g.meshname in names)
+             and (no_meshes or g.meshname in names)]
     if not no_meshes:
         heavy = [g for g in geoms if _carries_inertia(spec, g)]
         if heavy:
