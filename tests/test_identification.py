@@ -71,6 +71,18 @@ def test_regressor_is_mj_inverse_of_any_parameters(panda):
     assert torch.allclose(Y @ pi_true, ref, atol=1e-10)
     # the file's parameters are visibly wrong for that plant (so the check above can fail)
     assert float((Y @ idf.model_parameters(panda).reshape(-1) - ref).abs().max()) > 0.1
+    # a truth outside the scaled family (COMs moved by up to 2 cm, masses scaled): Y π is degree-1 homogeneous, so
+    # only such a truth tests the parallel-axis conversion itself
+    moved = copy.deepcopy(pm)
+    g = np.random.default_rng(7)
+    moved.body_ipos[1:] += g.uniform(-0.02, 0.02, size=moved.body_ipos[1:].shape)
+    mujoco.mj_setConst(moved, mujoco.MjData(moved))
+    true2 = copy.copy(panda)
+    true2._parse(moved, "tcp")
+    true2._cache = {}
+    ref2 = _mj_rigid(moved, q, qd, qdd)
+    assert torch.allclose(Y @ idf.model_parameters(true2).reshape(-1), ref2, atol=1e-10)
+    assert float((ref2 - ref).abs().max()) > 0.05
 
 
 def test_regressor_on_a_serial_arm_with_other_axes():
@@ -181,12 +193,13 @@ def test_demo_identification_shrinks_the_model_error(panda):
     assert r.used and s["reason"] is None
     rms_file = torch.tensor(s["torque_rms_file_Nm"])
     rms_id = torch.tensor(s["torque_rms_identified_Nm"])
-    assert float(rms_id.norm()) < 0.3 * float(rms_file.norm())
+    assert float(rms_id.norm()) < 0.15 * float(rms_file.norm())
     true = _true_model(panda, plant)
     hq = panda.q_home.to(F64)[None]
     e_file = (panda.gravity(hq) - true.gravity(hq)).norm()
     e_id = (r.model.gravity(hq) - true.gravity(hq)).norm()
-    assert e_id < 0.25 * e_file, (float(e_id), float(e_file))
+    assert e_id < 0.05 * e_file, (float(e_id), float(e_file))
+    assert s["fit_stage"] in ("full", "scales") and len(s["link_scale"]) == 7
     assert max(s["max_abs_q_dev_rad"]) < cfg.identification.amplitude + 0.01
     assert r.model is not panda and np.array_equal(panda._mass, Panda(build_chain=False)._mass)
 
@@ -213,3 +226,24 @@ def test_round_significant_keeps_ten_digits():
     y = idf.round_significant(x, 10)
     assert y[0] == 0 and torch.allclose(y, x, rtol=1e-9, atol=0)
     assert float(y[1]) == 1.234567890 and float(y[3]) == 4500.0
+
+
+def test_a_checkpoints_nominal_model_is_checked_before_use(panda):
+    """An untrusted checkpoint's identified links: the file's own links load; another link count, an indefinite
+    inertia or a COM a kilometre away are one-line errors naming the file."""
+    from torch_hri.hri.checkpoint import nominal_model_of
+
+    good = {"mass": torch.as_tensor(panda._mass), "com": torch.as_tensor(panda._com),
+            "inertia": torch.as_tensor(panda._inertia)}
+    m = nominal_model_of({"nominal_model": good}, panda, source="ck.pt")
+    assert np.array_equal(m._mass, panda._mass) and m is not panda
+    assert nominal_model_of({}, panda) is panda
+    bad_inertia = dict(good, inertia=good["inertia"].clone())
+    bad_inertia["inertia"][3] = -torch.eye(3, dtype=F64)
+    far = dict(good, com=good["com"].clone())
+    far["com"][6] = torch.tensor([1000.0, 0, 0], dtype=F64)
+    short = {k: v[:6] for k, v in good.items()}
+    for bad, what in ((bad_inertia, "positive definite"), (far, "more than 2 m"), (short, "6 links")):
+        with pytest.raises(ValueError, match=what) as e:
+            nominal_model_of({"nominal_model": bad}, panda, source="ck.pt")
+        assert str(e.value).startswith("ck.pt: entry 'nominal_model'") and "\n" not in str(e.value)

@@ -85,13 +85,16 @@ def build_modules(cfg: HRIDemoConfig, checkpoint: str | Path | None = None, dtyp
         law = f"learned law and network weights of {checkpoint}"
     plant = MujocoPlant(1, perturbation=cfg.plant.perturbation(), seed=cfg.plant.seed, kinematics=panda)
     validate_config(cfg, plant.dt)
+    source = "file"
     if cfg.identification.enabled:
         # the nominal model the demo identified: from the checkpoint, or the same excitation run again on the same
         # plant and noise streams (deterministic), so the exported loop subtracts the model the demo's did
         if ck is not None and "nominal_model" in ck:
-            panda = nominal_model_of(ck, panda)
+            panda, source = nominal_model_of(ck, panda, source=str(checkpoint)), "identified (checkpoint)"
         else:
-            panda = identify_model(cfg, panda, plant).model
+            ident = identify_model(cfg, panda, plant)
+            panda = ident.model
+            source = "identified" if ident.used else f"file (the identified model was not used: {ident.reason})"
     if cfg.sensing.estimates_force and cfg.sensing.bias_calibration:
         raise ValueError("sensing.bias_calibration: the exported controller does not carry the calibration (its fit "
                          "needs the no-contact holds before the run); export with sensing.bias_calibration=false")
@@ -101,6 +104,7 @@ def build_modules(cfg: HRIDemoConfig, checkpoint: str | Path | None = None, dtyp
     # estimate runs on the controller's nominal Panda
     force_estimate = build_force_estimate_module(cfg.sensing, panda, plant, pm)
     ctrl = DeployedDoubleLoop(cfg, L, W, pm, plant.dt, sensor=sensor, command=command, force_estimate=force_estimate)
+    ctrl.nominal_model = {"source": source, "mass_kg": [float(v) for v in panda._mass]}  # for meta.json
     scen = ScenarioModule(cfg, ctrl.p_home.reshape(3), plant.dt)
     ctrl.to(dtype)
     scen.to(dtype)
@@ -196,8 +200,7 @@ def export_dir(out: Path, cfg: HRIDemoConfig, checkpoint=None, dtype_name: str =
         "torque_limit": panda.torque_limit.to(torch.float64).tolist(),
         # the controller's nominal model: the file's links, or those identified from the robot's joint torques
         # (identification.enabled; the link masses it carries, kg)
-        "nominal_model": {"source": "identified" if cfg.identification.enabled else "file",
-                          "mass_kg": [float(v) for v in panda._mass]},
+        "nominal_model": getattr(ctrl, "nominal_model", None),
         "plant_xml": xml_info,
         "checks": checks,
         "provenance": provenance(to_dict(cfg), "export"),

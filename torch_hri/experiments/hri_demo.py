@@ -922,7 +922,8 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
                               f"[{VIDEO}]({VIDEO})", ""]
         wall = time.perf_counter() - t0
         result = build_result(res, cfg, wall, robot=None if arm is None else
-                              robot_record(arm, robot_path, cfg, args.no_meshes, loop.dt))
+                              # the model the controller ran on: the identified copy of the arm when identification is on
+                              robot_record(loop.panda, robot_path, cfg, args.no_meshes, loop.dt))
         result["engine"] = engine
         if session is not None or record is not None:
             result["live"] = {"mode": "viewer" if session is not None else "replay",

@@ -93,17 +93,36 @@ def load_checkpoint(path, panda: Panda | None = None):
             n = int(nm[key].shape[0])
         if not bool((nm["mass"] > 0).all()):
             raise ValueError(f"{src}: entry 'nominal_model.mass' must be > 0 for every link")
+        if not cfg.identification.enabled:
+            raise ValueError(f"{src}: entry 'nominal_model' holds an identified model, but its config has "
+                             f"identification.enabled = false")
+        nominal_model_of(ck, panda if panda is not None else Panda(build_chain=False), source=src)
     return cfg, adm, comp, ck
 
 
-def nominal_model_of(ck: dict, panda):
-    """``panda`` with the identified link constants of a loaded checkpoint (its ``nominal_model`` entry, checked
-    by :func:`load_checkpoint`), or ``panda`` itself when the checkpoint has none."""
+def nominal_model_of(ck: dict, panda, source: str = "checkpoint"):
+    """``panda`` with the identified link constants of a loaded checkpoint (its ``nominal_model`` entry, whose
+    shapes and values :func:`load_checkpoint` checked), or ``panda`` itself when the checkpoint has none.
+
+    Raises ValueError (one line naming ``source``) for links that do not fit ``panda`` or do not make a usable
+    model: another number of links, a COM inertia that is not positive definite, a COM farther than 2 m from its
+    joint, or a mass matrix at home that is not positive definite (an untrusted file could hold any of these)."""
     nm = ck.get("nominal_model")
     if nm is None:
         return panda
     from ..robots.identification import with_inertials
 
-    if nm["mass"].shape[0] != panda.n_dof:
-        raise ValueError(f"checkpoint: nominal_model has {nm['mass'].shape[0]} links, the robot {panda.n_dof}")
-    return with_inertials(panda, nm["mass"], nm["com"], nm["inertia"])
+    where = f"{source}: entry 'nominal_model'"
+    n = int(nm["mass"].shape[0])
+    if n != panda.n_dof:
+        raise ValueError(f"{where} has {n} links, the robot {panda.n_dof}")
+    I = nm["inertia"].to(torch.float64)
+    if not bool((torch.linalg.eigvalsh(0.5 * (I + I.transpose(-1, -2)))[:, 0] > 0).all()):
+        raise ValueError(f"{where}: every link's inertia about its COM must be positive definite")
+    if not bool((nm["com"].to(torch.float64).norm(dim=-1) < 2.0).all()):
+        raise ValueError(f"{where}: a link's COM lies more than 2 m from its joint")
+    model = with_inertials(panda, nm["mass"], nm["com"], nm["inertia"])
+    M = model.mass_matrix(panda.q_home.to(torch.float64)[None])[0]
+    if not bool(torch.linalg.eigvalsh(M)[0] > 0):
+        raise ValueError(f"{where}: the mass matrix at home is not positive definite")
+    return model

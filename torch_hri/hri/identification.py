@@ -15,14 +15,16 @@ robot with retrieval of feasible parameters using penalty-based optimization", I
 2. **Data**: the measured q, q̇ (the joint sensor) and the link-side torque readings τ_J,m (the estimate's own
    torque sensors: noise, step, offset), on noise streams ``sensing.seed + seed_offset`` (another stretch of
    time than the run's). A zero-phase low-pass at ``cutoff_hz`` on q, q̇ and τ_J,m (the same filter on both
-   sides of the equation), q̈ from the filtered q̇ by differences, and every 10th sample kept (100 Hz).
+   sides of the equation), q̈ from the filtered q̇ by differences in the plant's own step equation
+   (M(q_k)(q̇_{k+1} − q̇_k)/dt + b(q_k, q̇_k) + D q̇_{k+1} = τ_J,k), and every 10th sample kept (100 Hz).
 3. **Fit** (:func:`torch_hri.robots.identification.fit_inertial_parameters`):
    τ_J,m − D̂ q̇ − armature ⊙ q̈ = Y(q, q̇, q̈) π + o + e, π the 10 n standard parameters with a Gaussian prior
    of relative std ``prior_std`` around the file's, o a free offset per joint. The first 75 % of the record is
    fitted and the last 25 % held out: ``torque_rms_*_Nm`` compare the file's and the identified model there
    (each with its best offset on the fitted part).
-4. **Use**: a fit that is physically consistent (masses > 0, COM inertias positive definite, M(q) positive
-   definite along the record) and predicts the held-out torques better than the file replaces the nominal
+4. **Use**: a fit that is consistent (masses > 0, COM inertias positive definite; the full fit, or where that is
+   not consistent the per-link scales, ``fit_stage``) and predicts the held-out torques better than the file
+   replaces the nominal
    model (:func:`~torch_hri.robots.identification.with_inertials`); otherwise the file's stays, and
    ``used: false`` says why. The offsets o are the sensors' and are not subtracted: the outer loop's intercept
    handles a constant, and the estimate keeps the no-contact offset a real Panda reads.
@@ -48,7 +50,7 @@ from .config import HRIDemoConfig
 
 __all__ = ["ModelIdentification", "excitation", "identify_model", "IDENTIFICATION_DEFINITIONS", "FADE_S", "DECIMATE"]
 
-#: s of the half-cosine fade at both ends of the excitation
+#: s of the quintic fade at both ends of the excitation
 FADE_S = 1.0
 #: keep every DECIMATE-th filtered sample (1 kHz → 100 Hz)
 DECIMATE = 10
@@ -68,6 +70,9 @@ IDENTIFICATION_DEFINITIONS = {
     "gravity_error_home_Nm": "per joint |G_model(q_home) - G_plant(q_home)| for the file's and the identified model "
                              "(simulation only: the plant's true model is known)",
     "offset_Nm": "the fitted constant offset per joint (the torque sensors' zero; not subtracted by the estimate)",
+    "fit_stage": "'full': the 10 inertial parameters per link; 'scales': the full fit was not physically consistent, "
+                 "so each link is the file's scaled by its fitted factor (link_scale)",
+    "link_scale": "per link, the first stage's fitted factor on the file's parameters",
     "max_abs_q_dev_rad": "largest |q - q_home| of the excitation per joint",
 }
 
@@ -194,12 +199,16 @@ def identify_model(cfg: HRIDemoConfig, panda, plant) -> ModelIdentification:
             tau_log.append(estimate.sense_torque(applied, plant.joint_losses())[0].clone())
             controller.adapt(diag, dt)
     qm, qdm, taum = torch.stack(q_log), torch.stack(qd_log), torch.stack(tau_log)
-    # sample k: state k, then τ of step k acts until k + 1; the equation sits at k + ½
+    # the plant's step (MuJoCo's implicitfast, damping implicit) is exactly
+    #   M(q_k) (q̇_{k+1} − q̇_k)/dt + b(q_k, q̇_k) + D q̇_{k+1} = τ_J,k
+    # (the form the estimate's observer uses), so the equation of sample k takes q_k, q̇_k, that difference, and
+    # the damping at q̇_{k+1}
     qf = idf.zero_phase_lowpass(qm, dt, ic.cutoff_hz)
     qdf = idf.zero_phase_lowpass(qdm, dt, ic.cutoff_hz)
     tauf = idf.zero_phase_lowpass(taum, dt, ic.cutoff_hz)
-    q_h = 0.5 * (qf[1:] + qf[:-1])
-    qd_h = 0.5 * (qdf[1:] + qdf[:-1])
+    q_h = qf[:-1]
+    qd_h = qdf[:-1]
+    qd_next = qdf[1:]
     qdd_h = (qdf[1:] - qdf[:-1]) / dt
     tau_h = tauf[:-1]
     edge = int(round(0.5 / dt))  # the filters' start-up at both ends
@@ -207,7 +216,7 @@ def identify_model(cfg: HRIDemoConfig, panda, plant) -> ModelIdentification:
     q_s, qd_s, qdd_s, tau_s = q_h[idx], qd_h[idx], qdd_h[idx], tau_h[idx]
     damping = estimate.damping.to(torch.float64)  # D̂, the same the estimate adds
     armature = idf.model_armature(panda)
-    b = tau_s - damping * qd_s - armature * qdd_s
+    b = tau_s - damping * qd_next[idx] - armature * qdd_s
     Y = idf.regressor(panda, q_s, qd_s, qdd_s)
     pi0 = idf.model_parameters(panda)
     std = idf.prior_scales(pi0, ic.prior_std)
@@ -241,6 +250,7 @@ def identify_model(cfg: HRIDemoConfig, panda, plant) -> ModelIdentification:
             "file": (panda.gravity(hq) - true.gravity(hq))[0].abs().tolist(),
             "identified": (idf.with_inertials(panda, *fit.inertials()).gravity(hq) - true.gravity(hq))[0].abs().tolist()
             if fit.consistent else None},
+        "fit_stage": fit.stage, "link_scale": fit.scale.tolist(),
         "offset_Nm": fit.offset.tolist(),
         "max_abs_q_dev_rad": (torch.stack(q_true) - q_home).abs().amax(0).tolist(),
         "wall_s": time.perf_counter() - t_wall,

@@ -165,7 +165,8 @@ class InertialFit:
     """A MAP fit of τ_m = Y π + o + e: ``pi`` (n, 10), ``offset`` o (n,) [N·m], ``sigma`` the per-joint
     residual standard deviation used as the noise level (n,) [N·m], ``residual_rms`` of the fit on its data (n,)
     [N·m], ``consistent``: every link mass > 0 and every COM inertia positive definite (a model the controller can
-    use), ``iterations`` of the noise-level refinement, ``scale`` (n,) the first stage's per-link scales."""
+    use), ``iterations`` of the noise-level refinement, ``scale`` (n,) the first stage's per-link scales, ``stage``
+    which stage's π this is ("full", or "scales" where the full fit was not consistent)."""
 
     pi: Tensor
     offset: Tensor
@@ -174,6 +175,7 @@ class InertialFit:
     consistent: bool
     iterations: int
     scale: Tensor
+    stage: str = "full"  # "full": the 10 n parameters; "scales": the full fit was not consistent, the per-link scales
 
     def inertials(self) -> tuple[Tensor, Tensor, Tensor]:
         """(mass (n,), com (n, 3), inertia about the COM (n, 3, 3)) of the fitted π."""
@@ -218,7 +220,8 @@ def fit_inertial_parameters(Y: Tensor, tau: Tensor, pi_prior: Tensor, prior_std:
     2. the full π with the prior N(s ⊙ ``pi_prior``, diag((s ⊙ ``prior_std``)²)) ((n, 10) each), so what the data
        do not determine follows the link's fitted scale and stays physical.
 
-    Where stage 2's π is not physically consistent, stage 1's (consistent while every s > 0) is returned.
+    Where stage 2's π is not consistent (a mass <= 0 or a COM inertia not positive definite), stage 1's scaled links
+    are returned, and ``stage`` says so.
     σ starts at ``sigma0`` and is re-estimated from the residuals ``iterations`` times per stage. π and the offsets
     are rounded to ``digits`` significant digits (far below any fit's uncertainty), so that the same data give the
     same numbers to the bit. Raises ValueError on mismatched shapes."""
@@ -235,26 +238,32 @@ def fit_inertial_parameters(Y: Tensor, tau: Tensor, pi_prior: Tensor, prior_std:
     Ys = (Y.reshape(S, n, n, N_PARAM) * prior[None, None]).sum(-1)  # (S, n, n_links)
     x1, _, _ = _map_solve(torch.cat([Ys, eye], -1), tau, torch.ones(n, dtype=dt),
                           torch.full((n,), float(rel_std), dtype=dt), sigma0, iterations)
-    scale = x1[:n].clamp_min(1e-3)
+    # a link whose scale comes out implausible (<= 0.05: the data hardly see it) keeps the file's centre
+    scale = torch.where(x1[:n] > 0.05, x1[:n], torch.ones_like(x1[:n]))
     centre = (scale[:, None] * prior).reshape(-1)
     A = torch.cat([Y, eye], -1)  # (S, n, p + n): π then the offsets
     x, sigma, it = _map_solve(A, tau, centre, (scale[:, None] * std).reshape(-1), sigma0, iterations)
     pi = x[:p].reshape(n, N_PARAM)
     consistent = _consistent(pi)
-    if not consistent and bool((x1[:n] > 0).all()):
+    stage = "full"
+    if not consistent:  # the scaled links are consistent by construction (the file's are, scales > 0)
         pi, x = centre.reshape(n, N_PARAM), torch.cat([centre, x1[n:]])
-        consistent = True
+        sigma = (tau - A @ x).pow(2).mean(0).sqrt().clamp_min(1e-6)
+        consistent, stage = _consistent(pi), "scales"
     # LAPACK's least squares can differ in the last bits from run to run (its kernels depend on memory alignment);
-    # rounding to `digits` significant digits makes the same data give the same model, so its consumers (a cached
+    # rounding to `digits` significant digits makes the same data give the same model in practice (a value on a
+    # rounding boundary could still differ), so its consumers (a cached
     # compiled step keyed on the model's values, an export that repeats the identification) see one model
     pi, x = round_significant(pi, digits), round_significant(x, digits)
     res = tau - (A @ x)
     return InertialFit(pi=pi, offset=x[p:].clone(), sigma=sigma, residual_rms=res.pow(2).mean(0).sqrt(),
-                       consistent=consistent, iterations=it, scale=x1[:n].clone())
+                       consistent=consistent, iterations=it, scale=x1[:n].clone(), stage=stage)
 
 
 def round_significant(x: Tensor, digits: int) -> Tensor:
-    """``x`` rounded to ``digits`` significant decimal digits, elementwise (zeros stay zero)."""
-    mag = torch.where(x == 0, torch.ones_like(x), x.abs())
+    """``x`` rounded to ``digits`` significant decimal digits, elementwise (zeros, and magnitudes below 1e-200
+    where the scale would overflow, stay as they are)."""
+    tiny = x.abs() < 1e-200
+    mag = torch.where(tiny, torch.ones_like(x), x.abs())
     scale = torch.pow(10.0, digits - 1 - torch.floor(torch.log10(mag)))
-    return torch.round(x * scale) / scale
+    return torch.where(tiny, x, torch.round(x * scale) / scale)
