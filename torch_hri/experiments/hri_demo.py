@@ -39,7 +39,7 @@ from torch_hri.hri.outer_learning import true_outer_model
 from torch_hri.outer.windows import window_maps
 from torch_hri.experiments.render import (  # noqa: F401  (GL_BACKENDS, read_video_info: re-exported)
     FORCE_SCALE, GL_BACKENDS, frame_indices, gif_from_video, read_video_info, render_replay)
-from torch_hri.runs import prepare_run_dir, provenance
+from torch_hri.runs import check_run_dir, prepare_run_dir, provenance
 from torch_hri.io import atomic_write_json, atomic_write_text
 from torch_hri.resources import asset_path, config_path, resolve_asset, resolve_config, shipped_configs
 from torch_hri.hri.identification import IDENTIFICATION_DEFINITIONS
@@ -853,6 +853,8 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
                   f"{[round(x, 1) for x in arm.torque_limit.tolist()]} N·m (add forcerange to the actuators)",
                   file=sys.stderr)
     t0 = time.perf_counter()
+    if cfg.identification.enabled:  # a minute of excitation comes first: refuse a bad --out before it, not after
+        check_run_dir(args.out, args.overwrite, command="demo")
     if arm is not None:
         from torch_hri.sim.mujoco_plant import MujocoPlant
 
