@@ -143,7 +143,8 @@ def test_idealised_demo_learns_the_optimum_on_the_ur5e(tmp_path, one_thread):
                "output.plots=false", "output.tensorboard=false", "outer.method=vi", "human.noise_std=0.0"]
     out = tmp_path / "demo"
     argv = ["--robot", str(asset_path("ur5e.xml")), "--out", str(out)] + sum((["--set", s] for s in reduced), [])
-    argv += ["--set", "sensing.enabled=false", "--set", "sensing.force_source=wrist_ft"]
+    argv += ["--set", "sensing.enabled=false", "--set", "sensing.force_source=wrist_ft",
+             "--set", "identification.enabled=false"]
     for s in IDEAL_OVER_DEFAULT:
         argv += ["--set", s]
     assert run_cli(hri_demo.main, argv) == 0

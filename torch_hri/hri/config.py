@@ -251,7 +251,8 @@ class DemoSensingConfig(SensingSection):
         if self.force_source == "joint_torque_estimate" and not self.enabled:
             raise ValueError(f"{prefix}.force_source: 'joint_torque_estimate' needs {prefix}.enabled = true (it "
                              f"reads the measured q, qd and the torque the command path applies); to switch sensing "
-                             f"off also set {prefix}.force_source=wrist_ft (or run configs/hri_demo_ideal.yaml)")
+                             f"off also set {prefix}.force_source=wrist_ft and identification.enabled=false (or run "
+                             f"configs/hri_demo_ideal.yaml)")
         for key in ("tau_noise_std", "tau_resolution"):
             v = getattr(self, key)
             vals = [v] if not isinstance(v, list) else v
