@@ -518,8 +518,6 @@ def write_report(out: Path, result: dict, figures: list[str], extra: list[str]) 
         lines += [""]
     mi = result.get("model_identification")
     if mi is not None:
-        import math
-
         norm = lambda v: math.sqrt(sum(x * x for x in v))  # noqa: E731
         ratio = norm(mi["torque_rms_identified_Nm"]) / max(norm(mi["torque_rms_file_Nm"]), 1e-12)
         lines += ["## Nominal model", "",

@@ -32,7 +32,6 @@ robot with retrieval of feasible parameters using penalty-based optimization", I
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import math
 import sys
@@ -144,14 +143,11 @@ def _true_model(panda, plant):
     models = getattr(plant, "models", None)
     if parse is None or not models or type(panda).__name__ != "Panda":
         return None
-    true = copy.copy(panda)
+    true = idf.fresh_copy(panda)
     try:
         true._parse(models[0], panda.site)
     except (ValueError, AttributeError):
         return None
-    true._cache = {}
-    if hasattr(true, "_memo"):
-        true._memo = {}
     return true
 
 
@@ -240,16 +236,16 @@ def identify_model(cfg: HRIDemoConfig, panda, plant) -> ModelIdentification:
             used, reason, model = False, "M(q) of the identified model is not positive definite along the record", panda
     true = _true_model(panda, plant)
     hq = q_home[None]
+    fitted = model if used else (idf.with_inertials(panda, *fit.inertials()) if fit.consistent else None)
     record = {
         "duration_s": q_d.shape[0] * dt, "samples": [n_fit, int(b.shape[0]) - n_fit],
         "band_hz": list(ic.band_hz), "amplitude_rad": ic.amplitude, "prior_std": ic.prior_std,
         "torque_rms_file_Nm": rms_file.tolist(), "torque_rms_identified_Nm": rms_id.tolist(),
-        "mass_kg": {"file": idf.model_parameters(panda)[:, 0].tolist(), "identified": fit.pi[:, 0].tolist(),
+        "mass_kg": {"file": pi0[:, 0].tolist(), "identified": fit.pi[:, 0].tolist(),
                     "plant": None if true is None else idf.model_parameters(true)[:, 0].tolist()},
         "gravity_error_home_Nm": None if true is None else {
             "file": (panda.gravity(hq) - true.gravity(hq))[0].abs().tolist(),
-            "identified": (idf.with_inertials(panda, *fit.inertials()).gravity(hq) - true.gravity(hq))[0].abs().tolist()
-            if fit.consistent else None},
+            "identified": None if fitted is None else (fitted.gravity(hq) - true.gravity(hq))[0].abs().tolist()},
         "fit_stage": fit.stage, "link_scale": fit.scale.tolist(),
         "offset_Nm": fit.offset.tolist(),
         "max_abs_q_dev_rad": (torch.stack(q_true) - q_home).abs().amax(0).tolist(),

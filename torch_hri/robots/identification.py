@@ -23,7 +23,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
-from typing import Optional
 
 import numpy as np
 import torch
@@ -32,7 +31,7 @@ from torch import Tensor
 from . import rigid_body as rb
 
 __all__ = ["N_PARAM", "inertial_parameters", "inertials_from_parameters", "model_parameters", "model_armature", "regressor",
-           "with_inertials", "zero_phase_lowpass", "InertialFit", "fit_inertial_parameters", "prior_scales",
+           "with_inertials", "fresh_copy", "zero_phase_lowpass", "InertialFit", "fit_inertial_parameters", "prior_scales",
            "round_significant"]
 
 #: standard inertial parameters per link: m, h (3), I_o (6)
@@ -110,10 +109,19 @@ def regressor(model, q: Tensor, qd: Tensor, qdd: Tensor) -> Tensor:
     return torch.func.jacfwd(tau)(pi0)  # (B, n, 10 n)
 
 
+def fresh_copy(model):
+    """A shallow copy of a robot model with its own per-dtype constant tables and memo (so constants changed on the
+    copy never reach the original's caches)."""
+    new = copy.copy(model)
+    new._cache = {}
+    if hasattr(new, "_memo"):
+        new._memo = {}
+    return new
+
+
 def with_inertials(model, mass: Tensor | np.ndarray, com: Tensor | np.ndarray, inertia: Tensor | np.ndarray):
     """A copy of ``model`` whose link masses (n,), COMs (n, 3) and inertias about the COM (n, 3, 3) are the given
     ones; kinematics, armature, damping, limits and the MJCF text stay. The input model is left untouched."""
-    new = copy.copy(model)
     n = int(model.n_dof)
     arr = {k: np.asarray(torch.as_tensor(v, dtype=torch.float64).detach().cpu().numpy(), dtype=np.float64).copy()
            for k, v in (("mass", mass), ("com", com), ("inertia", inertia))}
@@ -122,10 +130,8 @@ def with_inertials(model, mass: Tensor | np.ndarray, com: Tensor | np.ndarray, i
             raise ValueError(f"with_inertials: {k} must be finite with shape {shape}, got {arr[k].shape}")
     if (arr["mass"] <= 0).any():
         raise ValueError(f"with_inertials: every link mass must be > 0, got {arr['mass'].tolist()}")
+    new = fresh_copy(model)  # the per-dtype constant tables hold the masses
     new._mass, new._com, new._inertia = arr["mass"], arr["com"], 0.5 * (arr["inertia"] + arr["inertia"].transpose(0, 2, 1))
-    new._cache = {}  # the per-dtype constant tables hold the masses
-    if hasattr(new, "_memo"):
-        new._memo = {}
     return new
 
 
