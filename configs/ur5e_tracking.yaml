@@ -73,8 +73,8 @@ tuned:
     K2: null
     bounds: joint_limits
     bound_margin: 0.05
-    t_max: 1.0
-    freeze_above: 0.5
+    t_max: null         # unbounded like its comparator (the robot-agnostic default, torch_hri.experiments.arm_tracking)
+    freeze_above: null
     pinv: damped
     eps: 0.001
   adaptive_nn:

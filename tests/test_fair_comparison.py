@@ -120,3 +120,34 @@ def test_shipped_panda_tracking_config_is_matched():
     for name in ("tuned.ablf", "tuned.adaptive_nn"):
         assert rec[name]["explicit"] and rec[name]["passed"], rec[name]
     assert cfg2.tuned.adaptive_nn.k == st.adaptive_nn.k and cfg2.tuned.ablf.k_i == st.ablf.k_i
+
+
+def test_both_networks_scale_alpha_dot_by_the_shared_z1_gain():
+    """The network's α̇ input carries the feedback term g ż1 (α̇ = q̈_r − g ż1 near z1 = 0): its scale covers
+    g · 0.025 rad/s, the same for both learned laws, and the robot-agnostic ABLF is unbounded like its
+    comparator (no t_max, no adaptation gate)."""
+    from torch_hri.experiments.arm_tracking import build_controllers, make_plant, make_reference
+    from torch_hri.inner.builtin_controllers import ALPHA_DOT_VELOCITY_ERROR
+    from torch_hri.inner.bounded_ablf import BoundedABLFController
+
+    arm = _arm("ur5e.xml")
+    cfg = robot_agnostic_config()
+    assert cfg.tuned.ablf.t_max is None and cfg.tuned.ablf.freeze_above is None
+    cfg.sim.t_final = 0.2
+    plant = make_plant(cfg, kinematics=arm)
+    try:
+        cfg, _ = resolve_config(cfg, arm, plant.dt)
+    finally:
+        plant.close()
+    ref = make_reference(arm, cfg.task, cfg.sim.t_final, 0.002)
+    ctrls, _ = build_controllers(cfg, arm, ref, cfg.tuned, ["adaptive_nn", "ablf_nn"])
+    (na,), (nb,) = ctrls["adaptive_nn"].compensators(), ctrls["ablf_nn"].compensators()
+    torch.testing.assert_close(na.rbf.scale, nb.rbf.scale, rtol=0, atol=0)
+    torch.testing.assert_close(na.rbf.offset, nb.rbf.offset, rtol=0, atol=0)
+    g = torch.tensor(cfg.tuned.adaptive_nn.k, dtype=torch.float64)
+    qdd = ref.qdd_r.abs().amax(0)
+    want = torch.maximum(torch.maximum(qdd, torch.full_like(qdd, cfg.tuned.nn.scale_floor[3])),
+                         g * ALPHA_DOT_VELOCITY_ERROR)
+    torch.testing.assert_close(na.rbf.scale[:, 3], want, rtol=1e-12, atol=0)
+    assert bool((na.rbf.scale[:, 3] >= 1.25 - 1e-9).all())  # g >= 50 1/s on every UR5e joint: at least 1.25
+    assert not any(isinstance(m, BoundedABLFController) for m in ctrls["ablf_nn"].modules())

@@ -202,6 +202,28 @@ def test_flange_of_a_hinge_fingered_gripper_is_its_base():
     assert s.held_joints == ("f1a", "f1b", "f2a") and s.held_modes == ("locked",) * 3
 
 
+def test_a_single_moving_jaw_is_held_not_the_tcp():
+    """A gripper of one fixed and one moving jaw (so_arm100, the low-cost arm) and no site: the chain does not
+    branch, so without the name rule the moving jaw would be the flange and its hinge an arm joint. A hinge
+    named like a finger (*jaw*, *finger*, *grip*) stops the flange above it and is held; an arm hinge that
+    merely sits on a body named like a finger ("static_finger") stays an arm joint."""
+    def arm(jaw_joint: str, palm: str = "palm"):
+        return f"""<mujoco><worldbody><body name="l1"><joint name="a" range="-1 1"/><geom size="0.1" mass="1"/>
+          <body name="l2" pos="0 0 0.3"><joint name="b" axis="0 1 0" range="-1 1"/><geom size="0.1" mass="1"/>
+            <body name="{palm}" pos="0 0 0.3"><joint name="roll" range="-3 3"/><geom size="0.05" mass="0.2"/>
+              <body name="moving" pos="0.02 0 0.05"><joint name="{jaw_joint}" axis="0 1 0" range="0 1"/>
+                <geom size="0.01" mass="0.01"/></body></body></body></body></worldbody>
+          <actuator><motor joint="a" ctrlrange="-5 5"/><motor joint="b" ctrlrange="-5 5"/>
+            <motor joint="roll" ctrlrange="-5 5"/><position joint="{jaw_joint}" kp="10" ctrlrange="0 1" forcerange="-1 1"/></actuator></mujoco>"""
+    for name in ("Jaw", "gripper", "finger_joint"):
+        s = arm_spec(mujoco.MjModel.from_xml_string(arm(name, palm="static_finger")), "jaw.xml")
+        assert (s.tcp, s.tcp_kind) == ("static_finger", "body"), name
+        assert s.arm_joints == ("a", "b", "roll") and s.held_joints == (name,) and s.held_modes == ("actuator",)
+    # an ordinary name: the chain runs on into the last body, as for any serial arm
+    s = arm_spec(mujoco.MjModel.from_xml_string(arm("wrist_pitch")), "arm.xml")
+    assert s.tcp == "moving" and s.arm_joints == ("a", "b", "roll", "wrist_pitch") and s.held_joints == ()
+
+
 # ------------------------------------------------------------------------------------------ continuous joints
 def test_continuous_joint_is_accepted_with_infinite_limits(tmp_path):
     arm = SerialArm.from_file(ARMS / "continuous_arm.xml")

@@ -270,6 +270,13 @@ def robot_agnostic_config() -> PandaTrackingConfig:
                 obj = getattr(obj, part)
             setattr(obj, leaf, None)
     cfg.task.radius = None  # the circle placed and sized from the model (torch_hri.tasks.placement)
+    # no bounded virtual control: the Panda's 1 rad/s (for saturating starts far from q_r) is not idle on an arm
+    # whose tracking error reaches t_max / g (g = k_i k_a k_b ~ 50-200 1/s: 5-20 mrad), and the comparator has no
+    # such bound; on MuJoCo Menagerie's UR5e it made ablf_nn 3.0x less accurate than adaptive_nn (2.20e-2 against
+    # 7.41e-3 rad), unbounded the two agree (7.39e-3). The runs start on the reference (sim.z1_0 = 0). The
+    # adaptation gate belongs to the bounded law, so it goes with it.
+    cfg.tuned.ablf.t_max = None
+    cfg.tuned.ablf.freeze_above = None
     return cfg
 
 

@@ -25,7 +25,7 @@ from .defaults import scaled_gamma
 from .rbf import RBFCompensator
 from .registry import ControllerContext, _register_builtin
 
-__all__ = ["make_barrier", "make_compensator"]
+__all__ = ["make_barrier", "make_compensator", "ALPHA_DOT_VELOCITY_ERROR"]
 
 
 # ------------------------------------------------------------------------------------------ arm dialect
@@ -58,15 +58,28 @@ def make_barrier(robot, cfg, ref) -> AsymmetricBarrier:
     return AsymmetricBarrier.constant(ka, kb)
 
 
-def make_compensator(cfg, ref, robot=None) -> RBFCompensator:
+#: rad/s, the velocity error whose feedback term g ż1 the network's α̇ input scale covers (make_compensator)
+ALPHA_DOT_VELOCITY_ERROR = 0.025
+
+
+def make_compensator(cfg, ref, robot=None, z1_gain=None) -> RBFCompensator:
     """Per-joint networks with inputs normalised by their operating range along the reference (arm ``nn:``).
 
     With ``robot``, joint i adapts with Γ_i = ``cfg.gamma`` · s_i, the inertia scaling of
     :func:`torch_hri.inner.defaults.adaptation_gain_scale` (1 for every Panda and UR5e joint).
 
     offset = centre of q_r (q) and 0 (velocities); scale = half-range of q_r (q), max|q̇_r| (q̇ and α),
-    max|q̈_r| (α̇), each floored by ``scale_floor`` (α, α̇ differ from q̇_r, q̈_r only by feedback terms
-    that are small while tracking). ``ref.q_r, ref.qd_r, ref.qdd_r``: (T, n).
+    max|q̈_r| (α̇), each floored by ``scale_floor``. ``ref.q_r, ref.qd_r, ref.qdd_r``: (T, n).
+
+    ``z1_gain`` (n,) [1/s]: the laws' linearised z1 gain g (``adaptive_nn.k``, = the ABLF's k_i k_a k_b at
+    home). α differs from q̇_r by g z1, small while tracking; α̇ = q̈_r − g ż1 near z1 = 0 is not small: its
+    feedback part is the velocity error times g (200 1/s on a ±2π joint), and a slow task's q̈_r scale
+    (often the 0.5 floor) makes the network's α̇ input a velocity feedback path of gain ~ Ŵ g / s_α̇ with a sign
+    the weights choose. On the Menagerie xArm7 that path rang at the Nyquist rate (torque rate p99 ~2000
+    N·m/s against PD's 55, 1340 samples above 1000 N·m/s). With ``z1_gain`` the α̇ scale also covers
+    g · :data:`ALPHA_DOT_VELOCITY_ERROR`, a velocity error of 0.025 rad/s::
+
+        s_α̇,i = max(max|q̈_r,i|, scale_floor[3], g_i · 0.025 rad/s)
     """
     n = ref.q_r.shape[-1]
     gamma = cfg.gamma if robot is None else scaled_gamma(cfg.gamma, robot)
@@ -82,6 +95,9 @@ def make_compensator(cfg, ref, robot=None) -> RBFCompensator:
     s_v = torch.maximum(vmax, fl[1].expand(n))
     s_a = torch.maximum(vmax, fl[2].expand(n))
     s_ad = torch.maximum(ref.qdd_r.abs().amax(0), fl[3].expand(n))
+    if z1_gain is not None:
+        g = torch.as_tensor(z1_gain, dtype=torch.float64).expand(n)
+        s_ad = torch.maximum(s_ad, g * ALPHA_DOT_VELOCITY_ERROR)
     if cfg.layout == "per_joint":
         z = torch.zeros(n)
         offset = torch.stack([off_q, z, z, z], -1).to(torch.float64)  # (n, 4)
@@ -107,7 +123,7 @@ def _arm_pid(ctx: ControllerContext, _):
 
 def _arm_adaptive_nn(ctx: ControllerContext, _):
     s, robot = ctx.settings, ctx.robot
-    comp = make_compensator(s.nn, ctx.reference, robot)
+    comp = make_compensator(s.nn, ctx.reference, robot, z1_gain=s.adaptive_nn.k)
     inner = AdaptiveNNController(robot, comp, k_i=s.adaptive_nn.k, K2=s.adaptive_nn.K2, barrier=ctx.barrier,
                                  validate=ctx.validate)
     return GravityCompensated(inner, robot)
@@ -116,7 +132,9 @@ def _arm_adaptive_nn(ctx: ControllerContext, _):
 def _arm_ablf(network: bool):
     def build(ctx: ControllerContext, _):
         b, robot = ctx.settings.ablf, ctx.robot
-        comp = make_compensator(ctx.settings.nn, ctx.reference, robot) if network else None
+        # the same network as adaptive_nn's (the fair comparison): its α̇ scale from the shared z1 gain
+        comp = (make_compensator(ctx.settings.nn, ctx.reference, robot, z1_gain=ctx.settings.adaptive_nn.k)
+                if network else None)
         if b.t_max is None:
             inner = ABLFController(robot, ctx.barrier, k_i=b.k_i, K2=b.K2, compensator=comp, pinv=b.pinv, eps=b.eps,
                                    validate=ctx.validate)

@@ -37,8 +37,9 @@ Conventions for a file we have not seen (the same everywhere in torch-hri):
 - TCP: the site ``tcp`` argument names (a body name is accepted too); else the first site whose
   name matches :data:`TCP_SITE_NAMES` in order: ``tcp``, ``attachment_site`` (MuJoCo Menagerie's),
   ``link_tcp`` or a name ending in ``_tcp``, a name containing ``grip`` or ``pinch``
-  (case-insensitive; a site on a body moved by a slide joint, a finger, is skipped for the pattern
-  rules); else the *flange*: the origin of the last body of the arm (:func:`flange_body`). The
+  (case-insensitive; a site on a body moved by a finger joint -- a slide, or a hinge named ``*jaw*``,
+  ``*finger*`` or ``*grip*``, :data:`FINGER_JOINT_NAMES` -- is skipped for the pattern rules); else the
+  *flange*: the origin of the last body of the arm (:func:`flange_body`). The
   choice reads site names and the body tree only, never the arm joints (which follow from it);
 - home pose: the keyframe named ``home``, else the middle of the joint ranges (0 for a continuous
   joint); held joints: the keyframe's value, else ``qpos0`` clipped into their range;
@@ -77,8 +78,12 @@ DEFAULT_VELOCITY_LIMIT = 2.0
 
 #: site names tried, tier by tier, when no TCP is named (the first site, in MuJoCo's order, matching any
 #: of a tier's ``|``-separated names wins): exact names, or (with ``*``) case-insensitive :mod:`fnmatch`
-#: patterns, which skip sites on bodies moved by a slide joint (a gripper's finger pads)
+#: patterns, which skip sites on bodies moved by a finger joint (a gripper's finger pads)
 TCP_SITE_NAMES = ("tcp", "attachment_site", "link_tcp|*_tcp", "*grip*|*pinch*")
+#: a hinge whose name matches (case-insensitive) moves a finger, like a slide: the flange stops above it and it is
+#: held (the single moving jaw of so_arm100's "Jaw", the low-cost arm's "gripper"), so a file without a TCP site
+#: does not get a jaw as its TCP
+FINGER_JOINT_NAMES = "*jaw*|*finger*|*grip*"
 
 #: how a held joint keeps its home position: by its own position-servo actuator, by an equality
 #: constraint (to a servo-held joint, or to a constant), or locked by the plant
@@ -222,22 +227,29 @@ def _body_joints(m: mujoco.MjModel, b: int) -> range:
     return range(int(m.body_jntadr[b]), int(m.body_jntadr[b]) + int(m.body_jntnum[b]))
 
 
+def _is_finger_joint(m: mujoco.MjModel, j: int) -> bool:
+    """A slide joint, or a joint named like a gripper's (:data:`FINGER_JOINT_NAMES`: a jaw's hinge)."""
+    return int(m.jnt_type[j]) == _SLIDE or _match(_jname(m, j), FINGER_JOINT_NAMES)
+
+
 def _slide_moved(m: mujoco.MjModel) -> np.ndarray:
-    """(nbody,) bool: the body or one of its ancestors has a slide joint (MuJoCo numbers parents first)."""
+    """(nbody,) bool: the body or one of its ancestors has a finger joint (:func:`_is_finger_joint`: a slide,
+    or a hinge named ``*jaw*``, ``*finger*``, ``*grip*``); MuJoCo numbers parents first."""
     out = np.zeros(m.nbody, dtype=bool)
     for b in range(1, m.nbody):
-        out[b] = out[int(m.body_parentid[b])] or any(int(m.jnt_type[j]) == _SLIDE for j in _body_joints(m, b))
+        out[b] = out[int(m.body_parentid[b])] or any(_is_finger_joint(m, j) for j in _body_joints(m, b))
     return out
 
 
 def flange_body(m: mujoco.MjModel, source: str = "<model>") -> int:
     """The last body of the arm, found from the body tree alone (no TCP, no arm joints needed).
 
-    From the world, take the child (not moved by a slide joint) whose subtree holds the most hinge
-    joints; then go down while the body has exactly one child (not moved by a slide joint) whose
+    From the world, take the child (not moved by a finger joint: a slide, or a hinge named like a jaw,
+    :data:`FINGER_JOINT_NAMES`) whose subtree holds the most hinge
+    joints; then go down while the body has exactly one child (not moved by a finger joint) whose
     subtree holds joints, or, when none does, exactly one child at all (a welded flange). It stops
     where the chain branches: at a gripper's base, whose fingers are two or more jointed children,
-    or whose fingers are moved by slides. So it is never a finger body.
+    or whose fingers are moved by finger joints (a single moving jaw included). So it is never a finger body.
 
     Raises:
         ValueError: no hinge joint hangs off the world outside slide-moved bodies (one line).
