@@ -229,3 +229,33 @@ def test_robot_agnostic_run_records_the_placement(tmp_path, one_thread, wrist_ar
     assert r["task"]["radius_m"] == pytest.approx(pl["radius_m"], rel=1e-5) and r["collisions"] == []
     assert r["robot"]["derived_defaults"]["task.limit_margin"] == pytest.approx(0.07)
     assert r["task"]["centre_m"] == pytest.approx(pl["centre_m"], abs=1e-6)
+
+
+def test_a_home_pose_singular_in_orientation_tracks_the_position_only(tmp_path):
+    """A 6-joint arm whose home aligns two wrist axes (the UR5e with wrist 2 at 0, like MuJoCo Menagerie's
+    Piper): the (6, 6) Jacobian at home has rank 5, so the circle holds the position only, and its IK
+    converges along the whole path; the shipped home keeps the orientation."""
+    import re
+
+    from torch_hri.experiments.arm_tracking import make_reference
+    from torch_hri.resources import asset_path
+    from torch_hri.robots.serial_arm import SerialArm
+    from torch_hri.tasks.circle import ORIENTATION_SIGMA_MIN, CircleTask, CircleTaskConfig
+
+    text = asset_path("ur5e.xml").read_text()
+    key = re.search(r'<key name="home" qpos="([^"]*)"', text)
+    q = key[1].split()
+    q[4] = "0"
+    p = tmp_path / "ur5e_singular.xml"
+    p.write_text(text.replace(key[0], f'<key name="home" qpos="{" ".join(q)}"'))
+    for path, singular in ((asset_path("ur5e.xml"), False), (p, True)):
+        arm = SerialArm.from_file(path)
+        sigma = float(torch.linalg.svdvals(arm.jacobian6(arm.q_home.to(torch.float64)))[-1])
+        assert (sigma < ORIENTATION_SIGMA_MIN) == singular
+        cfg = CircleTaskConfig(radius=0.05, limit_margin=0.07)
+        task = CircleTask(arm, cfg)
+        assert task.singular_at_home == singular and task.holds_orientation == (not singular)
+        ref = make_reference(arm, cfg, 0.4, 0.002)
+        assert ref.converged and float(ref.ik_task_error.max()) < 1e-9
+        x, _ = arm.fk(ref.q_r)  # the position follows the circle either way
+        torch.testing.assert_close(x, ref.x_d, atol=1e-9, rtol=0)

@@ -3,6 +3,8 @@ Lyapunov cancellation of eqs 48–50; checkpoints and input composition."""
 
 import numpy as np
 import pytest
+import math
+
 import torch
 
 from torch_hri.inner import GaussianRBF, RBFCompensator, corner_centres, grid_centres
@@ -253,3 +255,63 @@ def test_one_robots_data_never_updates_another_robots_weights():
     with pytest.raises(ValueError, match=r"call reset\(\[1\]\)"):
         c.step(S, 0.1 * torch.ones(1, 2, dtype=torch.float64), 1e-3)
     assert c.W.shape == (2, 1, c.num_nodes) or c.W.dim() == 3
+
+
+def test_scaled_low_frequency_network_is_the_output_times_r():
+    """Γ_i ← r_i Γ_i, σ_i = σ / r_i, κ_i = κ / r_i (make_compensator's torque scaling) is the same network with its
+    weights, hence its output, multiplied by r_i: Ŵ' = r Ŵ under any S, z2 sequence (e-modification and the
+    low-frequency term are both linear in Ŵ with these factors)."""
+    from torch_hri.inner.rbf import RBFCompensator
+
+    n = 3
+    r = torch.tensor([1.0, 0.3, 0.02], dtype=torch.float64)
+    kw = dict(layout="per_joint", centres="corners", variance=1.5, leakage="e", adaptation="low_frequency",
+              lf_bandwidth=20.0)
+    base = RBFCompensator(n, gamma=500.0, sigma=0.02, lf_gain=0.1, **kw)
+    scaled = RBFCompensator(n, gamma=(500.0 * r).tolist(), sigma=(0.02 / r).tolist(), lf_gain=(0.1 / r).tolist(), **kw)
+    g = torch.Generator().manual_seed(3)
+    for _ in range(200):
+        Z = {k: torch.randn(n, generator=g, dtype=torch.float64) for k in ("q", "qd", "alpha", "alpha_dot")}
+        _, S = base(Z)
+        z2 = 0.05 * torch.randn(n, generator=g, dtype=torch.float64)
+        base.step(S, z2, 1e-3)
+        scaled.step(S, z2, 1e-3)
+    torch.testing.assert_close(scaled.W, base.W * r.reshape(n, 1, 1), rtol=1e-10, atol=1e-15)
+    torch.testing.assert_close(scaled.W_f, base.W_f * r.reshape(n, 1, 1), rtol=1e-10, atol=1e-15)
+    out_b, _ = base(Z)
+    out_s, _ = scaled(Z)
+    torch.testing.assert_close(out_s, out_b * r, rtol=1e-10, atol=1e-15)
+    assert float(base.W.abs().max()) > 1e-3  # the weights moved: the comparison is not between zeros
+    # a per-joint kappa equal on every joint is the scalar law, to round-off
+    same = RBFCompensator(n, gamma=500.0, sigma=0.02, lf_gain=[0.1, 0.1, 0.1], **kw)
+    W = torch.randn(n, 1, 16, generator=g, dtype=torch.float64)
+    Wf = torch.randn(n, 1, 16, generator=g, dtype=torch.float64)
+    a, b = base.rate(S, z2, W, Wf), same.rate(S, z2, W, Wf)
+    torch.testing.assert_close(a.W, b.W, rtol=1e-14, atol=0)
+    with pytest.raises(ValueError, match="lf_gain"):
+        RBFCompensator(n, lf_gain=[0.1, -1.0, 0.1], **kw)
+
+
+def test_network_z2_gain_is_the_sup_of_the_basis_energy_over_kappa():
+    """network_z2_gain = sup‖S‖² / κ: no input gives a larger ‖S‖² (random search, inputs beyond [−1, 1]
+    included), and a local search from the best sample reaches it to 1e-6."""
+    from torch_hri.experiments.arm_tracking import NNConfig
+    from torch_hri.inner.builtin_controllers import network_z2_gain
+
+    for centres in ("corners", "grid"):
+        cfg = NNConfig(adaptation="low_frequency", lf_gain=0.1, variance=1.5, centres=centres, grid_points=3)
+        gain = network_z2_gain(cfg, 7)
+        rbf = GaussianRBF(4, 1, centres, 3, 1.5, 0.0, 1.0, torch.float64)
+        u = 4.0 * (torch.rand(20000, 1, 4, generator=torch.Generator().manual_seed(0), dtype=torch.float64) - 0.5)
+        s2 = (rbf(u) ** 2).sum(-1)[:, 0]
+        assert float(s2.max()) / 0.1 <= gain * (1 + 1e-9)
+        x = u[int(torch.argmax(s2))].clone().requires_grad_(True)
+        opt = torch.optim.LBFGS([x], max_iter=200, tolerance_grad=1e-14, tolerance_change=1e-16)
+
+        def closure():
+            opt.zero_grad()
+            loss = -(rbf(x) ** 2).sum()
+            loss.backward()
+            return loss
+        opt.step(closure)
+        assert float((rbf(x) ** 2).sum()) / 0.1 == pytest.approx(gain, rel=1e-6)

@@ -831,6 +831,7 @@ def run_experiment(cfg: PandaTrackingConfig, panda, out_arg, overwrite: bool, la
     if writer is not None:
         writer.close()
     plant.close()
+    task = CircleTask(panda, cfg.task)
     result = {
         "controllers": metrics,
         "settings": cfg.settings,
@@ -839,7 +840,10 @@ def run_experiment(cfg: PandaTrackingConfig, panda, out_arg, overwrite: bool, la
         "ablations": ablations,
         "robot": {"model": getattr(panda, "path", None) or "assets/panda.xml", "class": type(panda).__name__,
                   "n_dof": panda.n_dof, "tcp": panda.site, "derived_defaults": derived, **(robot_info or {})},
-        "task": {"radius_m": cfg.task.radius, "centre_m": [float(v) for v in CircleTask(panda, cfg.task).centre],
+        "task": {"radius_m": cfg.task.radius, "centre_m": [float(v) for v in task.centre],
+                 "orientation": ("held at home" if task.holds_orientation else
+                                 "free: the home pose is singular (6-D TCP Jacobian rank deficient)"
+                                 if task.singular_at_home else f"free: {panda.n_dof} joints track the position only"),
                  "limit_margin_rad": cfg.task.limit_margin,
                  "placement": derived.get("task.placement", "task.radius from the config"),
                  "period_s": cfg.task.period, "t_final_s": cfg.sim.t_final,

@@ -25,7 +25,7 @@ from .defaults import scaled_gamma
 from .rbf import RBFCompensator
 from .registry import ControllerContext, _register_builtin
 
-__all__ = ["make_barrier", "make_compensator", "ALPHA_DOT_VELOCITY_ERROR"]
+__all__ = ["make_barrier", "make_compensator", "ALPHA_DOT_VELOCITY_ERROR", "network_z2_gain"]
 
 
 # ------------------------------------------------------------------------------------------ arm dialect
@@ -62,7 +62,22 @@ def make_barrier(robot, cfg, ref) -> AsymmetricBarrier:
 ALPHA_DOT_VELOCITY_ERROR = 0.025
 
 
-def make_compensator(cfg, ref, robot=None, z1_gain=None) -> RBFCompensator:
+def network_z2_gain(cfg, n: int) -> float:
+    """sup‖S‖² / κ [N·m·s/rad]: the mid-band z2 gain of a low-frequency network of the ``nn`` block ``cfg``
+    (:func:`make_compensator`), ‖S(u)‖² = Σ_j exp(−‖u − c_j‖² / v) over all normalised inputs u (the inputs
+    leave [−1, 1] too). The corner and grid centres are the product of one axis set P, so the sum factorises,
+    ‖S(u)‖² = Π_k Σ_{p∈P} exp(−(u_k − p)² / v), and its supremum is the d-th power of the 1-D one (found on a
+    fine grid of [−3, 3], where it lies: beyond ±1 every term decays)."""
+    d = 4 * n if cfg.layout == "single" else 4
+    v = float(cfg.variance)
+    axis = (torch.tensor([-1.0, 1.0], dtype=torch.float64) if cfg.centres == "corners"
+            else torch.linspace(-1.0, 1.0, cfg.grid_points, dtype=torch.float64))
+    x = torch.linspace(-3.0, 3.0, 60001, dtype=torch.float64)
+    f = torch.exp(-(x[:, None] - axis[None, :]) ** 2 / v).sum(-1)
+    return float(f.max()) ** d / cfg.lf_gain
+
+
+def make_compensator(cfg, ref, robot=None, z1_gain=None, z2_gain=None) -> RBFCompensator:
     """Per-joint networks with inputs normalised by their operating range along the reference (arm ``nn:``).
 
     With ``robot``, joint i adapts with Γ_i = ``cfg.gamma`` · s_i, the inertia scaling of
@@ -80,13 +95,36 @@ def make_compensator(cfg, ref, robot=None, z1_gain=None) -> RBFCompensator:
     g · :data:`ALPHA_DOT_VELOCITY_ERROR`, a velocity error of 0.025 rad/s::
 
         s_α̇,i = max(max|q̈_r,i|, scale_floor[3], g_i · 0.025 rad/s)
+
+    ``z2_gain`` (n,) [N·m·s/rad]: the laws' K2, for low-frequency learning. Seen from z2 the network is a
+    filter from z2 to its torque: with S frozen, ‖S‖² Γ (s + λ) / (s (s + κΓ + λ)), a gain ‖S‖²/κ between λ and
+    κΓ whatever the joint (up to 14 N·m·s/rad with the shipped κ = 0.1 and 16 corner nodes of variance 1.5), on top
+    of K2. A wrist whose K2 is 0.1-1 (its inertia bounds K2 through the loop's lag,
+    :mod:`torch_hri.inner.defaults`) then has its z2 loop 10-100 times faster than the lag allows, and rings
+    (MuJoCo Menagerie's i2rt YAM: torque rate p99 ~1900 N·m/s against PD's 25). With ``z2_gain`` a joint whose
+    K2 is below the network's gain gets its network scaled down to it, r_i = min(1, K2_i κ / sup‖S‖²)
+    (:func:`network_z2_gain`)::
+
+        Γ_i ← r_i Γ_i,   σ_i = σ / r_i,   κ_i = κ / r_i
+
+    which is the same network with its output multiplied by r_i (Ŵ' = r_i Ŵ obeys the law with these
+    settings): the same corner frequencies, and a mid-band gain at most K2_i. r = 1 where K2 >= 14
+    (every joint of the shipped Panda config, K2 = 40: unchanged).
     """
     n = ref.q_r.shape[-1]
     gamma = cfg.gamma if robot is None else scaled_gamma(cfg.gamma, robot)
+    sigma, kappa = cfg.sigma, cfg.lf_gain
+    if z2_gain is not None and cfg.adaptation == "low_frequency" and cfg.lf_gain > 0:
+        gain = network_z2_gain(cfg, n)
+        r = torch.clamp(torch.as_tensor(z2_gain, dtype=torch.float64).expand(n) / gain, max=1.0)
+        if bool((r < 1.0).any()):
+            gamma = (torch.as_tensor(gamma, dtype=torch.float64).expand(n) * r).tolist()
+            sigma = (cfg.sigma / r).tolist()
+            kappa = (cfg.lf_gain / r).tolist()
     if not cfg.normalise:
         return RBFCompensator(n, layout=cfg.layout, centres=cfg.centres, grid_points=cfg.grid_points,
-                              variance=cfg.variance, gamma=gamma, sigma=cfg.sigma, leakage=cfg.leakage,
-                              adaptation=cfg.adaptation, lf_gain=cfg.lf_gain, lf_bandwidth=cfg.lf_bandwidth)
+                              variance=cfg.variance, gamma=gamma, sigma=sigma, leakage=cfg.leakage,
+                              adaptation=cfg.adaptation, lf_gain=kappa, lf_bandwidth=cfg.lf_bandwidth)
     qr = ref.q_r
     off_q = 0.5 * (qr.amax(0) + qr.amin(0))
     fl = torch.tensor(cfg.scale_floor, dtype=torch.float64)
@@ -106,8 +144,8 @@ def make_compensator(cfg, ref, robot=None, z1_gain=None) -> RBFCompensator:
         offset = torch.cat([off_q, torch.zeros(3 * n, dtype=torch.float64)])
         scale = torch.cat([s_q, s_v, s_a, s_ad])
     return RBFCompensator(n, layout=cfg.layout, centres=cfg.centres, grid_points=cfg.grid_points, variance=cfg.variance,
-                          offset=offset, scale=scale, gamma=gamma, sigma=cfg.sigma, leakage=cfg.leakage,
-                          adaptation=cfg.adaptation, lf_gain=cfg.lf_gain, lf_bandwidth=cfg.lf_bandwidth)
+                          offset=offset, scale=scale, gamma=gamma, sigma=sigma, leakage=cfg.leakage,
+                          adaptation=cfg.adaptation, lf_gain=kappa, lf_bandwidth=cfg.lf_bandwidth)
 
 
 def _arm_pd(ctx: ControllerContext, _):
@@ -123,7 +161,7 @@ def _arm_pid(ctx: ControllerContext, _):
 
 def _arm_adaptive_nn(ctx: ControllerContext, _):
     s, robot = ctx.settings, ctx.robot
-    comp = make_compensator(s.nn, ctx.reference, robot, z1_gain=s.adaptive_nn.k)
+    comp = make_compensator(s.nn, ctx.reference, robot, z1_gain=s.adaptive_nn.k, z2_gain=s.adaptive_nn.K2)
     inner = AdaptiveNNController(robot, comp, k_i=s.adaptive_nn.k, K2=s.adaptive_nn.K2, barrier=ctx.barrier,
                                  validate=ctx.validate)
     return GravityCompensated(inner, robot)
@@ -133,7 +171,8 @@ def _arm_ablf(network: bool):
     def build(ctx: ControllerContext, _):
         b, robot = ctx.settings.ablf, ctx.robot
         # the same network as adaptive_nn's (the fair comparison): its α̇ scale from the shared z1 gain
-        comp = (make_compensator(ctx.settings.nn, ctx.reference, robot, z1_gain=ctx.settings.adaptive_nn.k)
+        comp = (make_compensator(ctx.settings.nn, ctx.reference, robot, z1_gain=ctx.settings.adaptive_nn.k,
+                                 z2_gain=ctx.settings.adaptive_nn.K2)
                 if network else None)
         if b.t_max is None:
             inner = ABLFController(robot, ctx.barrier, k_i=b.k_i, K2=b.K2, compensator=comp, pinv=b.pinv, eps=b.eps,

@@ -268,7 +268,7 @@ class RBFCompensator(nn.Module):
         adapt: False freezes Ŵ (``step`` is then a no-op, and the controllers' ``adapt_rate`` None), e.g.
             for a pre-trained network.
         adaptation: "standard" (eq. 48) or "low_frequency" (module docstring), with
-            ``lf_gain`` κ >= 0 and ``lf_bandwidth`` λ > 0 [rad/s].
+            ``lf_gain`` κ >= 0 (scalar or (n,), per joint) and ``lf_bandwidth`` λ > 0 [rad/s].
 
     The forward contract: ``forward(signals) -> (out: (..., n), S: (..., G, l))`` where
     ``signals`` maps the names in the input mode to (..., n) tensors. ``rate(S, z2, W, W_f)`` is the
@@ -292,17 +292,22 @@ class RBFCompensator(nn.Module):
         adapt: bool = True,
         dtype: torch.dtype = torch.float64,
         adaptation: str = "standard",
-        lf_gain: float = 1.0,
+        lf_gain: float | Sequence[float] | torch.Tensor = 1.0,
         lf_bandwidth: float = 2.0,
     ) -> None:
         super().__init__()
         if adaptation not in ADAPTATIONS:
             raise ValueError(f"adaptation: expected one of {ADAPTATIONS}, got {adaptation!r}")
-        if not (math.isfinite(lf_gain) and lf_gain >= 0 and math.isfinite(lf_bandwidth) and lf_bandwidth > 0):
-            raise ValueError(f"lf_gain, lf_bandwidth: expected >= 0 and > 0, got {lf_gain}, {lf_bandwidth}")
+        kappa = torch.as_tensor(lf_gain, dtype=torch.float64)
+        if not (bool(torch.isfinite(kappa).all()) and bool((kappa >= 0).all()) and math.isfinite(lf_bandwidth)
+                and lf_bandwidth > 0):
+            raise ValueError(f"lf_gain, lf_bandwidth: expected >= 0 and > 0, got {kappa.tolist()}, {lf_bandwidth}")
         self.adaptation = adaptation
         self.low_frequency = adaptation == "low_frequency"
-        self.lf_gain, self.lf_bandwidth = float(lf_gain), float(lf_bandwidth)
+        self.lf_bandwidth = float(lf_bandwidth)
+        # κ: a float, or (n,) per joint (make_compensator's torque scaling); the per-joint form is a buffer
+        self.lf_gain = float(kappa) if kappa.dim() == 0 else float(kappa.max())
+        self.lf_per_joint = kappa.dim() > 0
         if layout not in LAYOUTS:
             raise ValueError(f"layout: expected one of {LAYOUTS}, got {layout!r}")
         if inputs not in INPUT_MODES:
@@ -320,6 +325,10 @@ class RBFCompensator(nn.Module):
         sg = self._per_joint("sigma", sigma, dtype, strict=False)
         self.register_buffer("gamma", g.reshape(G, k, 1))
         self.register_buffer("sigma", sg.reshape(G, k, 1))
+        kap = (self._per_joint("lf_gain", kappa, dtype, strict=False) if self.lf_per_joint
+               else torch.full((n_dof,), self.lf_gain, dtype=dtype))
+        # not saved: a state dict from before per-joint κ loads, and κ is a setting, not state
+        self.register_buffer("lf_kappa", kap.reshape(G, k, 1), persistent=False)
         self.adapt_enabled = bool(adapt)
         self.validate = True  # eager step() rejects NaN/inf S, z2 and a bad dt before Ŵ changes
         self.register_buffer("W", torch.zeros(G, k, self.rbf.num_nodes, dtype=dtype))
@@ -418,7 +427,10 @@ class RBFCompensator(nn.Module):
                 raise ValueError("RBFCompensator: low-frequency adaptation needs the filter state W_f")
             # −h Γ κ (Ŵ − Ŵ_f) with the old Ŵ (explicit Euler), and Ŵ_f follows the old Ŵ at rate λ
             hf = W - W_f
-            Wn = Wn - (h * self.lf_gain) * self.gamma * hf
+            if self.lf_per_joint:
+                Wn = Wn - (h * self.lf_kappa) * self.gamma * hf
+            else:
+                Wn = Wn - (h * self.lf_gain) * self.gamma * hf
             if euler:
                 Wf_n = W_f + (h * self.lf_bandwidth) * hf
             else:

@@ -30,7 +30,10 @@ import torch
 
 from ..robots.panda import Panda
 
-__all__ = ["CircleTaskConfig", "CircleTask", "JointReference", "paper_disturbance"]
+__all__ = ["CircleTaskConfig", "CircleTask", "JointReference", "paper_disturbance", "ORIENTATION_SIGMA_MIN"]
+
+#: smallest singular value of the (6, n) TCP Jacobian at home below which the circle is tracked in position only
+ORIENTATION_SIGMA_MIN = 1e-3
 
 
 @dataclasses.dataclass
@@ -84,9 +87,13 @@ class CircleTask:
         m = self.cfg.limit_margin
         if m is not None and not (math.isfinite(m) and m >= 0):
             raise ValueError(f"task.limit_margin: must be a finite margin >= 0 rad (or null), got {m!r}")
-        p, R = panda.fk(panda.q_home.to(torch.float64))
+        q_h = panda.q_home.to(torch.float64)
+        p, R = panda.fk(q_h)
         self.centre = p
         self.rotation = R
+        self.singular_at_home = False  # the 6-D Jacobian at home is rank deficient (holds_orientation)
+        if getattr(panda, "n_dof", 7) >= 6 and hasattr(panda, "jacobian6"):
+            self.singular_at_home = bool(torch.linalg.svdvals(panda.jacobian6(q_h))[-1] < ORIENTATION_SIGMA_MIN)
         self.q_min, self.q_max = self.ik_limits(panda, m or 0.0)
 
     @staticmethod
@@ -118,9 +125,13 @@ class CircleTask:
 
     @property
     def holds_orientation(self) -> bool:
-        """True when the arm has >= 6 joints: the TCP keeps its home orientation along the circle;
-        an arm with fewer joints tracks the position only."""
-        return getattr(self.panda, "n_dof", 7) >= 6
+        """True when the arm has >= 6 joints and its TCP Jacobian (6, n) has full rank at home
+        (σ_min >= :data:`ORIENTATION_SIGMA_MIN`): the TCP keeps its home orientation along the circle.
+        An arm with fewer joints, or one whose home pose is a singularity (MuJoCo Menagerie's AgileX Piper:
+        joint 5 at 0 aligns joints 4 and 6, σ_min = 0), tracks the position only: around a singular home the
+        orientation is held only by turning the aligned joints through large angles within a few ms (the
+        IK stalled at the circle's second sample)."""
+        return getattr(self.panda, "n_dof", 7) >= 6 and not self.singular_at_home
 
     def _ik(self, t: torch.Tensor, q0: torch.Tensor | None):
         x, _, _ = self.cartesian(t)
