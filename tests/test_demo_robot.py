@@ -162,3 +162,34 @@ def test_short_demo_on_a_gripper_arm_writes_the_robot_record(tmp_path, one_threa
     assert len(rob["derived_defaults"]["inner.k_i"]) == 4
     assert "robot" in r["definitions"]
     assert r["summary"]["bounds_held"] and r["summary"]["joint_limit_violations"] == 0
+
+
+def test_demo_ik_follows_the_position_on_an_arm_with_fewer_than_six_joints():
+    """The 3-joint continuous arm: the demo's IK follows a moving x_r in position (the orientation rows are
+    dropped for n < 6); with them it could not (the pose task is overdetermined), and the TCP lagged by cm."""
+    import math
+    import warnings
+
+    from torch_hri.hri.config import IKConfig
+    from torch_hri.hri.reference import CartesianReference
+    from torch_hri.robots.serial_arm import SerialArm
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        arm = SerialArm.from_file(Path(__file__).parent / "data" / "arms" / "continuous_arm.xml")
+    q0 = arm.q_home.to(torch.float64)[None]
+    p0, R0 = arm.fk(q0)
+    ik = CartesianReference(arm, IKConfig(), q0, R0)
+    assert ik.rows == 3
+    dt, w, r = 1e-3, 2 * math.pi / 2.0, 0.03
+    worst = 0.0
+    for k in range(2000):
+        t = k * dt
+        c, s = math.cos(w * t), math.sin(w * t)
+        x = p0 + torch.tensor([[0.0, r * (c - 1), r * s]], dtype=torch.float64)
+        xd = torch.tensor([[0.0, -r * w * s, r * w * c]], dtype=torch.float64)
+        xdd = torch.tensor([[0.0, -r * w * w * c, -r * w * w * s]], dtype=torch.float64)
+        q, _, _ = ik.step(x, xd, xdd, dt)
+        if k > 500:  # after the start-up transient of the second-order law
+            worst = max(worst, float((arm.fk(q)[0] - x).norm()))
+    assert worst < 2e-4, worst

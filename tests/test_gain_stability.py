@@ -320,10 +320,25 @@ def test_coupled_arm_rule_unstable_and_stable_gains_fix_it(coupled):
         assert r["passed"] and max(r["rho_after"], r["rho_light_after"]) <= rmax + 1e-6, (name, r)  # 6 digits
         if name != "pid":
             assert r["scale"] < 1.0
-            # the largest scale found: a bit more stiffness fails
-            Kp, Kd, _ = equivalent_pd(name, scale_gains(name, _all_gains(g)[name], r["scale"] * 1.01), ka, kb)
-            worst = max(loop_spectral_radius(M, Kp, Kd, dt), loop_spectral_radius(M * MASS_MARGIN, Kp, Kd, dt))
-            assert worst > rmax
+            js = torch.tensor(r["joint_scale"], dtype=torch.float64)
+            assert float(js.min()) == pytest.approx(r["scale"], rel=1e-5)
+            # the returned gains are the given ones slowed per joint by joint_scale
+            for key, v in scale_gains(name, _all_gains(g)[name], js).items():
+                torch.testing.assert_close(torch.as_tensor(out[name][key], dtype=torch.float64), v, rtol=1e-5, atol=0)
+
+            def worst(s):
+                Kp, Kd, _ = equivalent_pd(name, scale_gains(name, _all_gains(g)[name], s), ka, kb)
+                return max(loop_spectral_radius(M, Kp, Kd, dt), loop_spectral_radius(M * MASS_MARGIN, Kp, Kd, dt))
+            if name != "pd":  # the greedy search's factors are powers of 1/√2 (to the record's 6 digits)
+                k = -2.0 * torch.log2(js)
+                torch.testing.assert_close(k, k.round(), rtol=0, atol=1e-4)
+            # and the arm as a whole is stiffer than with one common factor on every joint (geometric mean); pd's
+            # factors must also pass pid's loop (which runs on pd's K, D), and on this arm only a common one does
+            common = next(c for c in (0.5 ** (k / 8) for k in range(200)) if worst(c) <= rmax)
+            if name == "pd":  # the common factor, the same on every joint
+                assert float(js.max() - js.min()) == 0.0 and float(js.min()) >= 0.7 * common, (name, js, common)
+            else:
+                assert float(js.log().mean().exp()) > 1.5 * common, (name, js, common)
     torch.testing.assert_close(out["pid"]["K"], out["pd"]["K"])
     # explicit gains are only checked
     out2, rec2 = stable_gains(coupled, dt, {"pd": {"K": g.K, "D": g.D}}, explicit=["pd"])

@@ -840,10 +840,8 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
             raise ValueError(f"--robot: '{args.robot}' has {arm.n_dof} arm joint(s); the demo's outer loop moves the "
                              f"TCP in x, y and z, which needs at least 3")
         if arm.n_dof < 6:
-            print(f"warning: {args.robot} has {arm.n_dof} arm joints: the demo's IK (torch_hri.hri.reference) also "
-                  f"holds the home orientation, which fewer than 6 joints cannot do while following x_r, so the TCP "
-                  f"lags the admittance's reference and the learned law may be far from the model's",
-                  file=sys.stderr)
+            print(f"note: {args.robot} has {arm.n_dof} arm joints: the demo's IK (torch_hri.hri.reference) follows "
+                  f"x_r in position only (the TCP's orientation is free)", file=sys.stderr)
         if record is None:  # a --replay'ed session keeps its recorded config as it is
             cfg = robot_inner_config(cfg, robot_path, args.config, args.overrides)
         if arm.spec.torque_limit_source == "estimated":

@@ -461,7 +461,7 @@ def _notes(rec: dict) -> list[str]:
         if not m.get("failed") and m.get("joint_limit_violations"):
             out.append(f"{name}: {m['joint_limit_violations']} joint-limit violations")
     if s.get("slowed"):
-        out.append("derived gains slowed for stability (stiffness ×): "
+        out.append("derived gains slowed for stability (smallest joint's stiffness ×): "
                    + ", ".join(f"{n} {v:.2g}" for n, v in s["slowed"].items()))
     if s.get("torque_limit_source") == "estimated":
         out.append("torque limits estimated (no forcerange)")

@@ -102,7 +102,8 @@ def inner_gains_checked(cfg: HRIDemoConfig, panda, dt: float = 1e-3) -> tuple[li
         # a default run whose derived gains changed (or still fail) says so, once per call site
         warnings.warn(f"inner.k_i / inner.K2: the ABLF gains {'derived' if not explicit else 'configured'} for "
                       f"this arm give spectral radius {r.get('rho', float('nan')):.4g} on its linearised loop; "
-                      + (f"scaled by {r.get('scale'):.3g} to {r.get('rho_after', float('nan')):.4g}" if not explicit
+                      + (f"stiffness scaled per joint by {[float(f'{v:.3g}') for v in r.get('joint_scale', [])]} to "
+                         f"{r.get('rho_after', float('nan')):.4g}" if not explicit
                          else "kept as configured") + ("" if r.get("passed", True) else " (still failing the check)"),
                       stacklevel=2)
     record = {"rho_max": float(f"{rho_max_for(dt):.6g}"), "mass_margin": MASS_MARGIN,

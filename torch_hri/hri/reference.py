@@ -22,6 +22,10 @@ class CartesianReference:
         q̈_r = J⁺(a* + k_d (v* − J q̇_r) + k_p e − J̇ q̇_r) + (I − J⁺J)(k_n (q_home − q_r) − d_n q̇_r)
 
     with a* = [ẍ*; 0], v* = [ẋ*; 0], J⁺ = Jᵀ(JJᵀ + λ²I)⁻¹. Shapes: targets (B, 3), state (B, n).
+
+    An arm with fewer than 6 joints cannot hold the orientation while following x_r: the task is cut to the
+    position rows (e, J, a* of the first 3 rows), as the tracking circle does (:class:`~torch_hri.tasks.circle.
+    CircleTask`); the posture term keeps whatever redundancy is left. The 6-row law is unchanged for n >= 6.
     """
 
     def __init__(self, panda: Panda, cfg: IKConfig, q0: torch.Tensor, rotation: torch.Tensor) -> None:
@@ -30,7 +34,8 @@ class CartesianReference:
         self.qd = torch.zeros_like(q0)
         self.rotation = rotation
         self.q_home = panda.q_home.to(q0)
-        self._eye6 = torch.eye(6, dtype=q0.dtype)
+        self.rows = 6 if q0.shape[-1] >= 6 else 3  # the task's rows: the pose, or the position only
+        self._eye6 = torch.eye(self.rows, dtype=q0.dtype)
         self._eye_n = torch.eye(q0.shape[-1], dtype=q0.dtype)
 
     def step(self, x: torch.Tensor, xd: torch.Tensor, xdd: torch.Tensor, dt: float):
@@ -43,6 +48,8 @@ class CartesianReference:
         Jqd = (J @ qd[..., None])[..., 0]
         zero = torch.zeros_like(x)
         a = torch.cat([xdd, zero], -1) + c.kd * (torch.cat([xd, zero], -1) - Jqd) + c.kp * e - Jd_qd
+        if self.rows == 3:
+            a, J = a[..., :3], J[..., :3, :]
         Jt = J.transpose(-1, -2)
         Jp = Jt @ torch.linalg.inv(J @ Jt + c.damping ** 2 * self._eye6)
         null = self._eye_n - Jp @ J

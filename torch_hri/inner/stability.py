@@ -212,14 +212,19 @@ def equivalent_pd(controller: str, gains: Mapping, k_a=None, k_b=None, pinv: str
     return Kp, g["K2"], None
 
 
-def scale_gains(controller: str, gains: Mapping, s: float) -> dict:
-    """The gains of ``controller`` with the loop slowed by the time-scale factor c = √s, s in (0, 1]:
+def scale_gains(controller: str, gains: Mapping, s) -> dict:
+    """The gains of ``controller`` with the loop slowed by the time-scale factor c = √s, s in (0, 1] (a float,
+    or an (n,) tensor: one factor per joint):
     its stiffness K_p times s and its damping K_d times √s, so every joint keeps its damping ratio
     ζ = K_d / (2 √(K_p m)) and the loop's continuous-time poles move towards the origin by c.
 
     pd: K·s, D·√s; pid: also K_I·s^{3/2} (the integral's pole follows); ablf: k_i·√s, K2·√s
     (K_p = K2 k_i k_a k_b); adaptive_nn: k·√s, K2·√s (K_p = 1 + K2 k: the 1 is not scaled)."""
-    c = math.sqrt(s)
+    if isinstance(s, torch.Tensor):  # one factor per joint, (n,)
+        s = s.to(torch.float64)
+        c = s.sqrt()
+    else:
+        c = math.sqrt(s)
     g = {k: _f64(v) for k, v in gains.items()}
     if controller in ("pd", "pid"):
         out = {"K": g["K"] * s, "D": g["D"] * c}
@@ -329,23 +334,42 @@ def stable_gains(robot, dt: float, gains: Mapping[str, Mapping], *, k_a=None, k_
                 t, r1 = _largest_passing_scale(lambda x: worst(name, {**g, "K_I": KI * x}), rmax, s_min)
                 g["K_I"], ki_scale = KI * t, ki_scale * t
             else:
-                s, r1 = _largest_passing_scale(lambda x: worst(name, scale_gains(kind, g, x)), rmax, s_min)
+                rho_of = lambda x: worst(name, scale_gains(kind, g, x))  # noqa: E731
+                s = None
+                if kind == "pd" and "pid" in gains and "pid" not in explicit:
+                    # pid runs on pd's K and D: pd's per-joint factors must leave pid's loop (K_I x s^1.5) a passing
+                    # one too, or no K_I may pass on a joint slowed to the edge of pd's own check; where no such
+                    # factors are found, pd alone with one common factor and pid's K_I search, as before
+                    KI = _f64(gains["pid"]["K_I"])
+                    both = lambda x: tuple(  # noqa: E731
+                        max(a, b) for a, b in zip(rho_of(x), worst("pid", scale_gains("pid", {**g, "K_I": KI}, x))))
+                    s, _ = _joint_scales(both, rmax, s_min, len(q), common_fallback=False)
+                    if s is None:
+                        c, _ = _largest_passing_scale(lambda x: rho_of(x), rmax, s_min)
+                        s = torch.full((len(q),), c, dtype=torch.float64)
+                if s is None:
+                    s, _ = _joint_scales(rho_of, rmax, s_min, len(q))
                 g = scale_gains(kind, g, s)
+                r1 = worst(name, g)
         out[name], scales[name] = g, s
         record[name] = {"rho": _rounded(r0[0]), "rho_light": _rounded(r0[1]), "rho_rule": _rounded(r_rule),
-                        "scale": _rounded(s), "rho_after": _rounded(r1[0]), "rho_light_after": _rounded(r1[1]),
+                        "scale": _rounded(_smallest(s)), "joint_scale": _joint_list(s, len(q)),
+                        "rho_after": _rounded(r1[0]), "rho_light_after": _rounded(r1[1]),
                         "passed": bool(max(r1) <= rmax), "explicit": fixed}
         if kind == "pid":
-            record[name]["K_I_scale"] = _rounded(ki_scale)
+            record[name]["K_I_scale"] = _rounded(_smallest(ki_scale))
     for group in tied:
         group = [name for name in group if name in gains]
         free = [name for name in group if name not in explicit]
         if not free:
             continue
-        s = min(scales[name] for name in free)
+        n = len(q)
+        s = _joint_vector(scales[free[0]], n)
+        for name in free[1:]:
+            s = torch.minimum(s, _joint_vector(scales[name], n))  # per joint, the smallest factor of the group
         for name in group:
             record[name]["tied"] = list(group)
-            if name in explicit or scales[name] == s:
+            if name in explicit or bool(torch.equal(_joint_vector(scales[name], n), s)):
                 continue
             kind = name.rsplit(".", 1)[-1]
             if kind in ("pd", "pid"):
@@ -353,9 +377,56 @@ def stable_gains(robot, dt: float, gains: Mapping[str, Mapping], *, k_a=None, k_
             g = scale_gains(kind, {k: _f64(v) for k, v in gains[name].items()}, s)
             r1 = worst(name, g)
             out[name], scales[name] = g, s
-            record[name].update(scale=_rounded(s), rho_after=_rounded(r1[0]), rho_light_after=_rounded(r1[1]),
-                                passed=bool(max(r1) <= rmax))
+            record[name].update(scale=_rounded(_smallest(s)), joint_scale=_joint_list(s, n), rho_after=_rounded(r1[0]),
+                                rho_light_after=_rounded(r1[1]), passed=bool(max(r1) <= rmax))
     return out, record
+
+
+def _joint_vector(s, n: int) -> torch.Tensor:
+    return s.to(torch.float64) if isinstance(s, torch.Tensor) else torch.full((n,), float(s), dtype=torch.float64)
+
+
+def _smallest(s) -> float:
+    return float(s.min()) if isinstance(s, torch.Tensor) else float(s)
+
+
+def _joint_list(s, n: int) -> list[float]:
+    return [_rounded(float(v)) for v in _joint_vector(s, n)]
+
+
+def _joint_scales(rho_of, rho_max: float, s_min: float, n: int, max_rounds: int = 100, common_fallback: bool = True):
+    """(s, (ρ, ρ_light)(s)): per-joint stiffness factors s (n,) in [s_min, 1] with max ρ ≤ rho_max, slowing only the
+    joints the unstable modes need (:func:`stable_gains`).
+
+    Greedy: from s = 1, each round divides by √2 the one joint's factor whose division lowers max ρ the most, until
+    the check passes, so every factor is a power of 1/√2 and the last division leaves some margin (which PID, whose
+    K and D are PD's, needs for its integral: gains raised back to the edge left no K_I that passes). On MuJoCo
+    Menagerie's Kinova Gen3 the derived PD needs joints 1 and 3 only (× 0.088, × 0.044; one common factor: × 0.070
+    on every joint). Where the greedy rounds do not pass within ``max_rounds``, the common factor of
+    :func:`_largest_passing_scale` (the same on every joint), as before."""
+    s = torch.ones(n, dtype=torch.float64)
+    cur = rho_of(s)
+    rounds = 0
+    while max(cur) > rho_max and rounds < max_rounds:
+        best = None
+        for j in range(n):
+            if s[j] / math.sqrt(2.0) < s_min:
+                continue
+            t = s.clone()
+            t[j] = t[j] / math.sqrt(2.0)
+            r = rho_of(t)
+            if best is None or max(r) < max(best[0]):
+                best = (r, t)
+        if best is None:
+            break
+        cur, s = best
+        rounds += 1
+    if max(cur) > rho_max:
+        if not common_fallback:
+            return None, cur
+        c, r = _largest_passing_scale(lambda x: rho_of(torch.full((n,), x, dtype=torch.float64)), rho_max, s_min)
+        return torch.full((n,), c, dtype=torch.float64), r
+    return s, cur
 
 
 def _largest_passing_scale(rho_of, rho_max: float, s_min: float, iters: int = 40):
