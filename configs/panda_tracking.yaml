@@ -47,7 +47,8 @@ tuned:   # ours: 4x the paper's K2, k_i <= 10 (a 1 ms delay and libfranka's filt
   # z1 = 0, with the eq. 39 bounds at home k_a k_b = [8.10712, 2.93368, 8.10712, 2.10540, 8.10712, 3.27919, 7.49042] rad^2;
   # comparator: alpha = qd_r - k z1), the same rule as the derived defaults (torch_hri.inner.defaults.z1_gain):
   # per joint the larger of the two tuned gains, g = max(10 k_a k_b, 50) (both were stable with the sensing on),
-  # then adaptive_nn.k = g and ablf.k_i = g / (k_a k_b). Same K2, same nn block.
+  # then ablf.k_i = g / (k_a k_b) and adaptive_nn.k = g - 1/K2 (its -z1 term adds 1 to its stiffness: 1 + K2 k =
+  # K2 k_i k_a k_b, torch_hri.inner.defaults.comparator_gain). Same K2, same nn block.
   ablf:
     k_i: [10, 17.0434, 10, 23.7484, 10, 15.2477, 10]
     K2: [40, 40, 40, 40, 40, 40, 40]
@@ -56,7 +57,7 @@ tuned:   # ours: 4x the paper's K2, k_i <= 10 (a 1 ms delay and libfranka's filt
     t_max: 1.0            # bounded virtual control |alpha - qd_r| <= 1 rad/s (torch_hri.inner.bounded_ablf); idle while tracking
     freeze_above: 0.5     # no adaptation while |z2| > 0.5 rad/s (saturated transients)
   adaptive_nn:
-    k: [81.0712, 50, 81.0712, 50, 81.0712, 50, 74.9042]   # = ablf.k_i k_a k_b at home (see above)
+    k: [81.0462, 49.975, 81.0462, 49.975, 81.0462, 49.975, 74.8792]   # = ablf.k_i k_a k_b at home - 1/K2 (see above)
     K2: [40, 40, 40, 40, 40, 40, 40]
   nn:
     layout: per_joint

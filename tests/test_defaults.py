@@ -41,9 +41,9 @@ def test_rules_match_an_independent_computation(name, dt):
     kb = (arm.spec.q_max - 0.05) - arm.spec.q_home
     lam = np.minimum(200.0, (0.3 / lag) ** 2 * m / K2)
     # one z1 gain for both learned laws: the larger of the unmatched rules' (ABLF min(λ, 50 k_a k_b), comparator
-    # min(λ, 50)); the comparator's k is it, the ABLF's k_i gives it at home
+    # min(λ, 50)); the ABLF's k_i gives it at home, the comparator's k less 1/K2 (its −z1 term adds the 1 to 1 + K2 k)
     z1 = np.maximum(np.minimum(lam, 50.0 * ka * kb), np.minimum(lam, 50.0))
-    np.testing.assert_allclose(g.k.numpy(), z1, rtol=1e-10)
+    np.testing.assert_allclose(g.k.numpy(), z1 - 1.0 / K2, rtol=1e-10)
     np.testing.assert_allclose(g.k_i.numpy(), z1 / (ka * kb), rtol=1e-10)
     # every k_a k_b exceeds 1 rad² at home on both arms: the ABLF's k_i is the unmatched rule's
     assert (ka * kb > 1).all()

@@ -32,9 +32,11 @@ def _arm(name):
         return SerialArm.from_file(asset_path(name) if name.endswith("ur5e.xml") else ARMS / name)
 
 
-def _matched(k_i, k, ka, kb, rtol=1e-12):
+def _matched(k_i, k, ka, kb, K2, rtol=1e-12):
+    """The same linearised stiffness (torch_hri.inner.stability.equivalent_pd): K2 k_i k_a k_b = 1 + K2 k."""
     k_i, k = torch.as_tensor(k_i, dtype=torch.float64), torch.as_tensor(k, dtype=torch.float64)
-    torch.testing.assert_close(k_i * ka * kb, k, rtol=rtol, atol=0.0)
+    K2 = torch.as_tensor(K2, dtype=torch.float64)
+    torch.testing.assert_close(K2 * k_i * ka * kb, 1.0 + K2 * k, rtol=rtol, atol=0.0)
 
 
 @pytest.mark.parametrize("name", ["panda", "ur5e.xml"])
@@ -43,13 +45,13 @@ def test_derived_defaults_share_the_z1_gain_at_home(name, dt):
     arm = _arm(name)
     g = derive_gains(arm, dt, bound_margin=0.05)
     ka, kb = home_bounds(arm, 0.05)
-    _matched(g.k_i, g.k, ka, kb)
-    # the comparator is not slowed (k >= the unmatched k_z1 = 50 here) and neither is the ABLF (k_i unchanged)
-    assert (g.k >= 50.0 - 1e-9).all()
+    _matched(g.k_i, g.k, ka, kb, g.K2)
+    # the comparator is not slowed (k >= the unmatched k_z1 = 50 here, less its 1/K2) and neither is the ABLF
+    assert (g.k >= 50.0 - 1.0 / g.K2 - 1e-9).all()
     # the linearised laws: K_p(adaptive NN) = 1 + K2 k (its −z1 term), K_p(ABLF) = K2 k_i k_a k_b, one K_d = K2
     Kp_a, Kd_a, _ = equivalent_pd("ablf", {"k_i": g.k_i, "K2": g.K2}, ka, kb)
     Kp_n, Kd_n, _ = equivalent_pd("adaptive_nn", {"k": g.k, "K2": g.K2})
-    torch.testing.assert_close(Kp_n - Kp_a, torch.ones_like(Kp_a))
+    torch.testing.assert_close(Kp_n, Kp_a, rtol=1e-12, atol=0)
     torch.testing.assert_close(Kd_n, Kd_a)
 
 
@@ -67,10 +69,15 @@ def test_resolved_config_keeps_the_pair_matched_through_the_stability_check(name
     for block in ("tuned", "paper"):
         st = getattr(cfg, block)
         ka, kb = home_bounds(arm, st.ablf.bound_margin, st.ablf.continuous_bound)
-        _matched(st.ablf.k_i, st.adaptive_nn.k, ka, kb, rtol=1e-9)
         assert st.ablf.K2 == pytest.approx(st.adaptive_nn.K2, rel=1e-12)
         a, n = rec[f"{block}.ablf"], rec[f"{block}.adaptive_nn"]
-        assert a["scale"] == n["scale"] and a["passed"] and n["passed"]
+        assert a["joint_scale"] == n["joint_scale"] and a["passed"] and n["passed"]
+        # matched up to the comparator's unscaled 1 on a slowed joint: (1 − s_i) N·m/rad
+        s = torch.tensor(a["joint_scale"], dtype=torch.float64)
+        K2 = torch.tensor(st.ablf.K2, dtype=torch.float64)
+        torch.testing.assert_close(K2 * torch.tensor(st.ablf.k_i, dtype=torch.float64) * ka * kb,
+                                   1.0 + K2 * torch.tensor(st.adaptive_nn.k, dtype=torch.float64) - (1.0 - s),
+                                   rtol=1e-5, atol=1e-9)
         assert a["tied"] == n["tied"] == [f"{block}.ablf", f"{block}.adaptive_nn"]
         assert derived[f"{block}.adaptive_nn.k"] == pytest.approx(st.adaptive_nn.k, rel=1e-5)
     if name == "coupled_arm.xml":  # the per-joint rules fail on this arm: the check had to slow the pair
@@ -83,11 +90,11 @@ def test_one_explicit_gain_of_the_pair_is_followed():
     cfg, derived = resolve_config(apply_overrides(robot_agnostic_config(), ["tuned.ablf.k_i=[1, 2, 3, 4, 5, 6]",
                                                          "tuned.adaptive_nn.K2=[9, 9, 9, 9, 9, 9]"]), arm, 1e-3)
     assert cfg.tuned.ablf.k_i == [1, 2, 3, 4, 5, 6] and cfg.tuned.adaptive_nn.K2 == [9] * 6
-    _matched([1, 2, 3, 4, 5, 6], cfg.tuned.adaptive_nn.k, ka, kb)
+    _matched([1, 2, 3, 4, 5, 6], cfg.tuned.adaptive_nn.k, ka, kb, 9.0)
     assert cfg.tuned.ablf.K2 == [9.0] * 6 and "tuned.ablf.K2" in derived and "tuned.adaptive_nn.k" in derived
     cfg, _ = resolve_config(apply_overrides(robot_agnostic_config(), ["tuned.adaptive_nn.k=[40, 40, 40, 40, 40, 40]"]),
                             arm, 1e-3)
-    _matched(cfg.tuned.ablf.k_i, [40.0] * 6, ka, kb)
+    _matched(cfg.tuned.ablf.k_i, [40.0] * 6, ka, kb, cfg.tuned.ablf.K2)
     with pytest.raises(ValueError, match="tuned.ablf.k_i: expected 6 values"):
         resolve_config(apply_overrides(robot_agnostic_config(), ["tuned.ablf.k_i=[1, 2]"]), arm, 1e-3)
 
@@ -104,15 +111,15 @@ def test_z1_gain_rule():
 
 
 def test_shipped_panda_tracking_config_is_matched():
-    """configs/panda_tracking.yaml `tuned`: adaptive_nn.k = ablf.k_i k_a k_b at home per joint (the larger of the
-    two tuned gains, 10 k_a k_b and 50), the same K2; one nn block drives both networks."""
+    """configs/panda_tracking.yaml `tuned`: 1 + K2 adaptive_nn.k = K2 ablf.k_i k_a k_b at home per joint (g = k_i k_a
+    k_b is the larger of the two tuned gains, 10 k_a k_b and 50), the same K2; one nn block drives both networks."""
     cfg = load_config(PandaTrackingConfig, "configs/panda_tracking.yaml")
     panda = Panda(build_chain=False)
     st = cfg.tuned
     assert st.ablf.bounds == "joint_limits"
     ka, kb = home_bounds(panda, st.ablf.bound_margin)
-    _matched(st.ablf.k_i, st.adaptive_nn.k, ka, kb, rtol=2e-6)  # six digits in the file
-    np.testing.assert_allclose(st.adaptive_nn.k, np.maximum(10.0 * (ka * kb).numpy(), 50.0), rtol=2e-6)
+    _matched(st.ablf.k_i, st.adaptive_nn.k, ka, kb, st.ablf.K2, rtol=2e-6)  # six digits in the file
+    np.testing.assert_allclose(st.adaptive_nn.k, np.maximum(10.0 * (ka * kb).numpy(), 50.0) - 1.0 / 40.0, rtol=2e-6)
     assert st.ablf.K2 == st.adaptive_nn.K2
     # the explicit gains pass the stability check with the sensing's lag (only reported, never scaled)
     cfg2, derived = resolve_config(cfg, panda, 1e-3)
@@ -144,7 +151,8 @@ def test_both_networks_scale_alpha_dot_by_the_shared_z1_gain():
     (na,), (nb,) = ctrls["adaptive_nn"].compensators(), ctrls["ablf_nn"].compensators()
     torch.testing.assert_close(na.rbf.scale, nb.rbf.scale, rtol=0, atol=0)
     torch.testing.assert_close(na.rbf.offset, nb.rbf.offset, rtol=0, atol=0)
-    g = torch.tensor(cfg.tuned.adaptive_nn.k, dtype=torch.float64)
+    g = torch.tensor(cfg.tuned.adaptive_nn.k, dtype=torch.float64) + 1.0 / torch.tensor(cfg.tuned.adaptive_nn.K2,
+                                                                                       dtype=torch.float64)
     qdd = ref.qdd_r.abs().amax(0)
     want = torch.maximum(torch.maximum(qdd, torch.full_like(qdd, cfg.tuned.nn.scale_floor[3])),
                          g * ALPHA_DOT_VELOCITY_ERROR)

@@ -283,11 +283,12 @@ def robot_agnostic_config() -> PandaTrackingConfig:
 def resolve_config(cfg: PandaTrackingConfig, robot, dt: float) -> tuple[PandaTrackingConfig, dict]:
     """A copy of ``cfg`` with every null per-joint value replaced by its model-derived default
     (:func:`torch_hri.inner.defaults.derive_gains` at the control period ``dt``), and a record of what
-    was derived (``{key: values}``). The two learned laws of each settings block share their gains near
-    z1 = 0: ``adaptive_nn.k`` = ``ablf.k_i`` · k_a k_b at home (the eq. 39 bounds,
-    :func:`~torch_hri.inner.defaults.home_bounds`) and one K2; where one of a pair is set and the other
-    null, the null one follows the set one, and where both are null both come from
-    :func:`~torch_hri.inner.defaults.z1_gain`. Explicit values must have ``robot.n_dof`` entries. Every
+    was derived (``{key: values}``). The two learned laws of each settings block share their linearised gains
+    near z1 = 0: one K2 and one stiffness, ``ablf.K2`` · ``ablf.k_i`` · k_a k_b at home (the eq. 39 bounds,
+    :func:`~torch_hri.inner.defaults.home_bounds`) = 1 + ``adaptive_nn.K2`` · ``adaptive_nn.k`` (the comparator's
+    −z1 term is the 1); where one of a pair is set and the other null, the null one follows the set one, and
+    where both are null both come from :func:`~torch_hri.inner.defaults.z1_gain` and
+    :func:`~torch_hri.inner.defaults.comparator_gain`. Explicit values must have ``robot.n_dof`` entries. Every
     controller's gains are then checked on the arm's own linearised loop (:func:`check_gain_stability`):
     derived gains that fail are scaled down (the record holds the values used), explicit ones only
     reported; ``derived["stability"]`` is that check's record.
@@ -352,18 +353,21 @@ def resolve_config(cfg: PandaTrackingConfig, robot, dt: float) -> tuple[PandaTra
         ka, kb = home_bounds(robot, mg, cg)
         kakb = (ka * kb).tolist()
         ki, k, K2a, K2n = (f"{name}.ablf.k_i", f"{name}.adaptive_nn.k", f"{name}.ablf.K2", f"{name}.adaptive_nn.K2")
-        follow(ab, "k_i", ki, an, "k", k, lambda v: [x * p for x, p in zip(v, kakb)])
-        follow(an, "k", k, ab, "k_i", ki, lambda v: [x / p for x, p in zip(v, kakb)])
         follow(ab, "K2", K2a, an, "K2", K2n, list)
         follow(an, "K2", K2n, ab, "K2", K2a, list)
-        fill(ab, "k_i", f"{name}.ablf.k_i", lambda: gains(mg, cg).k_i.tolist())
         fill(ab, "K2", f"{name}.ablf.K2", lambda: gains(mg, cg).K2.tolist())
+        fill(an, "K2", f"{name}.adaptive_nn.K2", lambda: gains(mg, cg).K2.tolist())
+        # the same linearised stiffness: K2a k_i k_a k_b = 1 + K2n k (the comparator's −z1 term is the 1)
+        follow(ab, "k_i", ki, an, "k", k, lambda v: [max((a * x * p - 1.0) / b, 0.0)
+                                                      for x, p, a, b in zip(v, kakb, ab.K2, an.K2)])
+        follow(an, "k", k, ab, "k_i", ki, lambda v: [(1.0 + b * x) / (a * p)
+                                                      for x, p, a, b in zip(v, kakb, ab.K2, an.K2)])
+        fill(ab, "k_i", f"{name}.ablf.k_i", lambda: gains(mg, cg).k_i.tolist())
         if ab.bounds == "constant":  # with joint-limit bounds k_a, k_b stay null: they are not used
             limits = "the distance from the reference to the margined joint limits along the task"
             fill(ab, "k_a", f"{name}.ablf.k_a", [math.inf] * n, limits)
             fill(ab, "k_b", f"{name}.ablf.k_b", [math.inf] * n, limits)
         fill(an, "k", f"{name}.adaptive_nn.k", lambda: gains(mg, cg).k.tolist())
-        fill(an, "K2", f"{name}.adaptive_nn.K2", lambda: gains(mg, cg).K2.tolist())
     derived["stability"] = check_gain_stability(cfg, robot, dt, derived)
     return cfg, derived
 

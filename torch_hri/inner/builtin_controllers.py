@@ -86,7 +86,7 @@ def make_compensator(cfg, ref, robot=None, z1_gain=None, z2_gain=None) -> RBFCom
     offset = centre of q_r (q) and 0 (velocities); scale = half-range of q_r (q), max|q̇_r| (q̇ and α),
     max|q̈_r| (α̇), each floored by ``scale_floor``. ``ref.q_r, ref.qd_r, ref.qdd_r``: (T, n).
 
-    ``z1_gain`` (n,) [1/s]: the laws' linearised z1 gain g (``adaptive_nn.k``, = the ABLF's k_i k_a k_b at
+    ``z1_gain`` (n,) [1/s]: the laws' linearised z1 gain g (:func:`shared_z1_gain`: the ABLF's k_i k_a k_b at
     home). α differs from q̇_r by g z1, small while tracking; α̇ = q̈_r − g ż1 near z1 = 0 is not small: its
     feedback part is the velocity error times g (200 1/s on a ±2π joint), and a slow task's q̈_r scale
     (often the 0.5 floor) makes the network's α̇ input a velocity feedback path of gain ~ Ŵ g / s_α̇ with a sign
@@ -148,6 +148,13 @@ def make_compensator(cfg, ref, robot=None, z1_gain=None, z2_gain=None) -> RBFCom
                           adaptation=cfg.adaptation, lf_gain=kappa, lf_bandwidth=cfg.lf_bandwidth)
 
 
+def shared_z1_gain(settings) -> list[float]:
+    """g = k + 1/K2 per joint from a settings block's ``adaptive_nn`` (k, K2): the z1 gain both learned laws share
+    at home (the ABLF's k_i k_a k_b; :func:`torch_hri.inner.defaults.comparator_gain`), for the networks' α̇
+    scale (both networks get the same)."""
+    return [x + 1.0 / b for x, b in zip(settings.adaptive_nn.k, settings.adaptive_nn.K2)]
+
+
 def _arm_pd(ctx: ControllerContext, _):
     c = ctx.config
     return PDGravity(ctx.robot, K=c.pd.K, D=c.pd.D, torque_limit=ctx.robot.torque_limit, validate=ctx.validate)
@@ -161,7 +168,7 @@ def _arm_pid(ctx: ControllerContext, _):
 
 def _arm_adaptive_nn(ctx: ControllerContext, _):
     s, robot = ctx.settings, ctx.robot
-    comp = make_compensator(s.nn, ctx.reference, robot, z1_gain=s.adaptive_nn.k, z2_gain=s.adaptive_nn.K2)
+    comp = make_compensator(s.nn, ctx.reference, robot, z1_gain=shared_z1_gain(s), z2_gain=s.adaptive_nn.K2)
     inner = AdaptiveNNController(robot, comp, k_i=s.adaptive_nn.k, K2=s.adaptive_nn.K2, barrier=ctx.barrier,
                                  validate=ctx.validate)
     return GravityCompensated(inner, robot)
@@ -171,7 +178,7 @@ def _arm_ablf(network: bool):
     def build(ctx: ControllerContext, _):
         b, robot = ctx.settings.ablf, ctx.robot
         # the same network as adaptive_nn's (the fair comparison): its α̇ scale from the shared z1 gain
-        comp = (make_compensator(ctx.settings.nn, ctx.reference, robot, z1_gain=ctx.settings.adaptive_nn.k,
+        comp = (make_compensator(ctx.settings.nn, ctx.reference, robot, z1_gain=shared_z1_gain(ctx.settings),
                                  z2_gain=ctx.settings.adaptive_nn.K2)
                 if network else None)
         if b.t_max is None:

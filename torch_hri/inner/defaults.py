@@ -26,7 +26,8 @@ home pose q_h: the joint inertia m_i = M(q_h)_ii (armature included) and the tor
   are the distances to the joint limits); the barrier-free comparator's is α = q̇_r − k z1. Both get::
 
       g_i = min(λ_i, k_z1 · max(1, k_a(q_h) k_b(q_h))),   λ_i = min(λ_1, λ_lag,i),   λ_1 = 200 1/s
-      adaptive_nn.k = g_i,   ablf.k_i = g_i / (k_a(q_h) k_b(q_h))
+      ablf.k_i = g_i / (k_a(q_h) k_b(q_h)),   adaptive_nn.k = max(g_i − 1/K2_i, 0)
+
 
   where λ_lag,i = (φ / τ_lag)² m_i / K2_i, φ = 0.3 rad, keeps the natural frequency of the
   linearised joint loop, ω_i = √(K2_i g_i / m_i), at φ / τ_lag: at most 0.3 rad of phase lost to the
@@ -36,11 +37,18 @@ home pose q_h: the joint inertia m_i = M(q_h)_ii (armature included) and the tor
   (λ_i < k_z1, possible only for τ_lag above 7.2 ms: K2_i ≤ m_i / (4 τ_lag) gives λ_lag,i ≥ 4φ² / τ_lag),
   and the ABLF's k_i exceeds k_z1 only on a joint with k_a k_b < 1 rad² at home. On the
   Panda and the UR5e every k_a k_b at home exceeds 1, so the ABLF's k_i is what the unmatched rule gave
-  (k_i = min(k_z1, λ_i / (k_a k_b))) and the comparator's k rises from k_z1 to the ABLF's gain
+  (k_i = min(k_z1, λ_i / (k_a k_b))) and the comparator's k rises from k_z1 to the ABLF's gain less 1/K2
   (Panda: g ≈ [200, 147, 196, 105, 140, 149, 104] 1/s). The match holds at home: with the
   time-varying bounds of eq. 39 the ABLF's gain k_i k_a(q_r) k_b(q_r) follows the reference along the
   task (it is largest where q_r is mid-range), the comparator's stays g. The stability check below
-  slows the pair by one common factor, so the match survives it.
+  slows the pair by the same factors per joint (s_i: both gains × √s_i), so the match survives it up to the
+  comparator's unscaled 1: (1 − s_i) N·m/rad more stiffness on a slowed joint.
+
+  The comparator's law is τ = −z1 − K2 z2 − ..., so its linearised stiffness is 1 + K2 k against the ABLF's
+  K2 k_i k_a k_b = K2 g: with k = g − 1/K2 both are K2 g, and both dampings K2 (:func:`comparator_gain`). The 1
+  is nothing on the Panda (K2 g ~ 4000 N·m/rad) but not on a light wrist: MuJoCo Menagerie's iiwa 14 has
+  K2 = 0.038 on joint 7, K2 g = 2.1, and with k = g the comparator was 50 % stiffer there (its error 14 % below
+  the ABLF's over the arm; matched, 9 % above).
 
   (k_i = 50 gives 100-400 1/s on the Panda's joints; a UR-class ±2π joint gets k_i ≈ 2-5. Without the
   scaling its z1 loop runs at ~2000 1/s, and with the realistic encoder and velocity noise of the
@@ -88,7 +96,7 @@ import dataclasses
 
 import torch
 
-__all__ = ["GainRules", "DerivedGains", "derive_gains", "derive_continuous_bound", "home_bounds", "z1_gain",
+__all__ = ["GainRules", "DerivedGains", "derive_gains", "derive_continuous_bound", "home_bounds", "z1_gain", "comparator_gain",
            "adaptation_gain_scale", "scaled_gamma", "M_REF"]
 
 #: kg·m², the joint inertia at and above which the network adapts with the configured gain
@@ -118,7 +126,7 @@ class DerivedGains:
     D: torch.Tensor
     K_I: torch.Tensor
     K2: torch.Tensor
-    k: torch.Tensor  # adaptive NN z1 gain = the ABLF's k_i k_a k_b at home (z1_gain)
+    k: torch.Tensor  # adaptive NN z1 gain: 1 + K2 k = K2 k_i k_a k_b at home (comparator_gain)
     k_i: torch.Tensor  # ABLF z1 gain: k / (k_a k_b) at home
     inertia: torch.Tensor  # m_i = M(q_home)_ii
     torque_limit: torch.Tensor
@@ -164,11 +172,21 @@ def derive_gains(robot, dt: float, bound_margin: float = 0.05, rules: GainRules 
     K2 = torch.minimum(r.c2 * tau, m / (4.0 * lag))
     ka, kb = home_bounds(robot, bound_margin, continuous_bound, r)
     lam = torch.minimum(torch.full_like(m, r.lambda_1), (r.phase / lag) ** 2 * m / K2)
-    k = z1_gain(ka, kb, lam, r.k_z1)  # the linear z1 gain both learned laws share (module docstring)
-    # the ABLF's k_i k_a k_b = k at home; where k_a k_b >= 1 that is min(k_z1, λ/(k_a k_b)), formed as such so the
+    g = z1_gain(ka, kb, lam, r.k_z1)  # the linear z1 gain both learned laws share (module docstring)
+    # the ABLF's k_i k_a k_b = g at home; where k_a k_b >= 1 that is min(k_z1, λ/(k_a k_b)), formed as such so the
     # gains a run had before the comparator was matched stay the same to the bit
-    k_i = torch.where(ka * kb >= 1.0, torch.clamp(lam / (ka * kb), max=r.k_z1), k / (ka * kb))
+    k_i = torch.where(ka * kb >= 1.0, torch.clamp(lam / (ka * kb), max=r.k_z1), g / (ka * kb))
+    k = comparator_gain(g, K2)
     return DerivedGains(K=K, D=D, K_I=r.kappa_i * K, K2=K2, k=k, k_i=k_i, inertia=m, torque_limit=tau)
+
+
+def comparator_gain(g, K2) -> torch.Tensor:
+    """k = max(g − 1/K2, 0): (n,), the barrier-free comparator's z1 gain whose linearised stiffness 1 + K2 k (its
+    −z1 term adds the 1) equals the ABLF's K2 k_i k_a k_b = K2 g (module docstring). ``g``: the shared z1 gain
+    (:func:`z1_gain`), ``K2``: the shared z2 gain, both (n,)."""
+    g = torch.as_tensor(g, dtype=torch.float64)
+    K2 = torch.as_tensor(K2, dtype=torch.float64)
+    return torch.clamp(g - 1.0 / K2, min=0.0)
 
 
 def z1_gain(k_a, k_b, lam, k_z1: float = GainRules.k_z1) -> torch.Tensor:
