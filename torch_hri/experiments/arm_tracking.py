@@ -358,7 +358,7 @@ def resolve_config(cfg: PandaTrackingConfig, robot, dt: float) -> tuple[PandaTra
         fill(ab, "K2", f"{name}.ablf.K2", lambda: gains(mg, cg).K2.tolist())
         fill(an, "K2", f"{name}.adaptive_nn.K2", lambda: gains(mg, cg).K2.tolist())
         # the same linearised stiffness: K2a k_i k_a k_b = 1 + K2n k (the comparator's −z1 term is the 1)
-        follow(ab, "k_i", ki, an, "k", k, lambda v: [max((a * x * p - 1.0) / b, 0.0)
+        follow(ab, "k_i", ki, an, "k", k, lambda v: [max((a * x * p - 1.0) / b, 0.5 * x * p)  # comparator_gain's floor
                                                       for x, p, a, b in zip(v, kakb, ab.K2, an.K2)])
         follow(an, "k", k, ab, "k_i", ki, lambda v: [(1.0 + b * x) / (a * p)
                                                       for x, p, a, b in zip(v, kakb, ab.K2, an.K2)])

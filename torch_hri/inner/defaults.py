@@ -26,7 +26,7 @@ home pose q_h: the joint inertia m_i = M(q_h)_ii (armature included) and the tor
   are the distances to the joint limits); the barrier-free comparator's is α = q̇_r − k z1. Both get::
 
       g_i = min(λ_i, k_z1 · max(1, k_a(q_h) k_b(q_h))),   λ_i = min(λ_1, λ_lag,i),   λ_1 = 200 1/s
-      ablf.k_i = g_i / (k_a(q_h) k_b(q_h)),   adaptive_nn.k = max(g_i − 1/K2_i, 0)
+      ablf.k_i = g_i / (k_a(q_h) k_b(q_h)),   adaptive_nn.k = max(g_i − 1/K2_i, g_i / 2)
 
 
   where λ_lag,i = (φ / τ_lag)² m_i / K2_i, φ = 0.3 rad, keeps the natural frequency of the
@@ -181,12 +181,14 @@ def derive_gains(robot, dt: float, bound_margin: float = 0.05, rules: GainRules 
 
 
 def comparator_gain(g, K2) -> torch.Tensor:
-    """k = max(g − 1/K2, 0): (n,), the barrier-free comparator's z1 gain whose linearised stiffness 1 + K2 k (its
+    """k = max(g − 1/K2, g/2): (n,), the barrier-free comparator's z1 gain whose linearised stiffness 1 + K2 k (its
     −z1 term adds the 1) equals the ABLF's K2 k_i k_a k_b = K2 g (module docstring). ``g``: the shared z1 gain
-    (:func:`z1_gain`), ``K2``: the shared z2 gain, both (n,)."""
+    (:func:`z1_gain`), ``K2``: the shared z2 gain, both (n,). On a joint with K2 g < 2 N·m/rad the 1 alone is at
+    least half the ABLF's stiffness and no positive k matches it; k = g/2 keeps the comparator's α a feedback
+    (MuJoCo Menagerie's Unitree Z1, joint 6: K2 g = 0.8)."""
     g = torch.as_tensor(g, dtype=torch.float64)
     K2 = torch.as_tensor(K2, dtype=torch.float64)
-    return torch.clamp(g - 1.0 / K2, min=0.0)
+    return torch.maximum(g - 1.0 / K2, 0.5 * g)
 
 
 def z1_gain(k_a, k_b, lam, k_z1: float = GainRules.k_z1) -> torch.Tensor:
