@@ -72,12 +72,8 @@ def test_resolved_config_keeps_the_pair_matched_through_the_stability_check(name
         assert st.ablf.K2 == pytest.approx(st.adaptive_nn.K2, rel=1e-12)
         a, n = rec[f"{block}.ablf"], rec[f"{block}.adaptive_nn"]
         assert a["joint_scale"] == n["joint_scale"] and a["passed"] and n["passed"]
-        # matched up to the comparator's unscaled 1 on a slowed joint: (1 − s_i) N·m/rad
-        s = torch.tensor(a["joint_scale"], dtype=torch.float64)
-        K2 = torch.tensor(st.ablf.K2, dtype=torch.float64)
-        torch.testing.assert_close(K2 * torch.tensor(st.ablf.k_i, dtype=torch.float64) * ka * kb,
-                                   1.0 + K2 * torch.tensor(st.adaptive_nn.k, dtype=torch.float64) - (1.0 - s),
-                                   rtol=1e-5, atol=1e-9)
+        # still matched after the check slowed them, per joint (scale_gains scales both stiffnesses by s_i)
+        _matched(st.ablf.k_i, st.adaptive_nn.k, ka, kb, st.ablf.K2, rtol=1e-9)
         assert a["tied"] == n["tied"] == [f"{block}.ablf", f"{block}.adaptive_nn"]
         assert derived[f"{block}.adaptive_nn.k"] == pytest.approx(st.adaptive_nn.k, rel=1e-5)
     if name == "coupled_arm.xml":  # the per-joint rules fail on this arm: the check had to slow the pair
@@ -151,8 +147,15 @@ def test_both_networks_scale_alpha_dot_by_the_shared_z1_gain():
     (na,), (nb,) = ctrls["adaptive_nn"].compensators(), ctrls["ablf_nn"].compensators()
     torch.testing.assert_close(na.rbf.scale, nb.rbf.scale, rtol=0, atol=0)
     torch.testing.assert_close(na.rbf.offset, nb.rbf.offset, rtol=0, atol=0)
-    g = torch.tensor(cfg.tuned.adaptive_nn.k, dtype=torch.float64) + 1.0 / torch.tensor(cfg.tuned.adaptive_nn.K2,
-                                                                                       dtype=torch.float64)
+    for buf in ("gamma", "sigma", "lf_kappa"):  # one law: the same (scaled) adaptation settings
+        torch.testing.assert_close(getattr(na, buf), getattr(nb, buf), rtol=0, atol=0)
+    # an explicit K2 with both z1 gains null: the pair is matched on the resolved K2, not the derived one
+    cfg2, _ = resolve_config(apply_overrides(robot_agnostic_config(), ["tuned.ablf.K2=[0.5, 0.5, 0.5, 0.5, 0.5, 0.5]"]),
+                             arm, 0.002)
+    ka, kb = home_bounds(arm, cfg2.tuned.ablf.bound_margin)
+    _matched(cfg2.tuned.ablf.k_i, cfg2.tuned.adaptive_nn.k, ka, kb, cfg2.tuned.ablf.K2, rtol=1e-9)
+    ka0, kb0 = home_bounds(arm, cfg.tuned.ablf.bound_margin)
+    g = torch.tensor(cfg.tuned.ablf.k_i, dtype=torch.float64) * ka0 * kb0  # the ABLF's z1 gain at home
     qdd = ref.qdd_r.abs().amax(0)
     want = torch.maximum(torch.maximum(qdd, torch.full_like(qdd, cfg.tuned.nn.scale_floor[3])),
                          g * ALPHA_DOT_VELOCITY_ERROR)

@@ -285,12 +285,14 @@ def test_scaling_keeps_the_damping_ratio():
         Kp0, Kd0, _ = equivalent_pd(name, gains, ka, kb)
         Kp1, Kd1, _ = equivalent_pd(name, scale_gains(name, gains, 0.25), ka, kb)
         zeta0, zeta1 = Kd0 / (2 * torch.sqrt(Kp0 * m)), Kd1 / (2 * torch.sqrt(Kp1 * m))
-        if name == "adaptive_nn":  # K_p = 1 + K2 k: the 1 is not scaled
-            torch.testing.assert_close(Kp1 - 1, (Kp0 - 1) * 0.25)
-        else:
-            torch.testing.assert_close(zeta1, zeta0)
-            torch.testing.assert_close(Kp1, Kp0 * 0.25)
+        # adaptive_nn too: its K_p = 1 + K2 k is scaled as a whole (its k absorbs the unscaled 1)
+        torch.testing.assert_close(zeta1, zeta0)
+        torch.testing.assert_close(Kp1, Kp0 * 0.25)
         torch.testing.assert_close(Kd1, Kd0 * 0.5)
+    # where the 1 alone exceeds the target stiffness, k keeps half its scaled value (a feedback, not 0)
+    g = {"k": torch.tensor([50.0]), "K2": torch.tensor([0.01])}  # K_p = 1.5
+    out = scale_gains("adaptive_nn", g, 0.25)
+    torch.testing.assert_close(out["k"], torch.tensor([12.5], dtype=torch.float64))
 
 
 # ------------------------------------------------------------------------------------------ stable_gains

@@ -363,6 +363,9 @@ def resolve_config(cfg: PandaTrackingConfig, robot, dt: float) -> tuple[PandaTra
         follow(an, "k", k, ab, "k_i", ki, lambda v: [(1.0 + b * x) / (a * p)
                                                       for x, p, a, b in zip(v, kakb, ab.K2, an.K2)])
         fill(ab, "k_i", f"{name}.ablf.k_i", lambda: gains(mg, cg).k_i.tolist())
+        # both were null: the comparator's k from the derived k_i and the K2s resolved above (an explicit K2 included)
+        follow(ab, "k_i", ki, an, "k", k, lambda v: [max((a * x * p - 1.0) / b, 0.5 * x * p)
+                                                      for x, p, a, b in zip(v, kakb, ab.K2, an.K2)])
         if ab.bounds == "constant":  # with joint-limit bounds k_a, k_b stay null: they are not used
             limits = "the distance from the reference to the margined joint limits along the task"
             fill(ab, "k_a", f"{name}.ablf.k_a", [math.inf] * n, limits)

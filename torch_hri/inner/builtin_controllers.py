@@ -68,6 +68,8 @@ def network_z2_gain(cfg, n: int) -> float:
     leave [−1, 1] too). The corner and grid centres are the product of one axis set P, so the sum factorises,
     ‖S(u)‖² = Π_k Σ_{p∈P} exp(−(u_k − p)² / v), and its supremum is the d-th power of the 1-D one (found on a
     fine grid of [−3, 3], where it lies: beyond ±1 every term decays)."""
+    if not cfg.lf_gain > 0:
+        raise ValueError(f"nn.lf_gain: the network's z2 gain sup‖S‖²/κ needs κ > 0, got {cfg.lf_gain}")
     d = 4 * n if cfg.layout == "single" else 4
     v = float(cfg.variance)
     axis = (torch.tensor([-1.0, 1.0], dtype=torch.float64) if cfg.centres == "corners"
@@ -87,7 +89,7 @@ def make_compensator(cfg, ref, robot=None, z1_gain=None, z2_gain=None) -> RBFCom
     max|q̈_r| (α̇), each floored by ``scale_floor``. ``ref.q_r, ref.qd_r, ref.qdd_r``: (T, n).
 
     ``z1_gain`` (n,) [1/s]: the laws' linearised z1 gain g (:func:`shared_z1_gain`: the ABLF's k_i k_a k_b at
-    home). α differs from q̇_r by g z1, small while tracking; α̇ = q̈_r − g ż1 near z1 = 0 is not small: its
+    home, or the comparator's k where larger). α differs from q̇_r by g z1, small while tracking; α̇ = q̈_r − g ż1 near z1 = 0 is not small: its
     feedback part is the velocity error times g (200 1/s on a ±2π joint), and a slow task's q̈_r scale
     (often the 0.5 floor) makes the network's α̇ input a velocity feedback path of gain ~ Ŵ g / s_α̇ with a sign
     the weights choose. On the Menagerie xArm7 that path rang at the Nyquist rate (torque rate p99 ~2000
@@ -96,7 +98,7 @@ def make_compensator(cfg, ref, robot=None, z1_gain=None, z2_gain=None) -> RBFCom
 
         s_α̇,i = max(max|q̈_r,i|, scale_floor[3], g_i · 0.025 rad/s)
 
-    ``z2_gain`` (n,) [N·m·s/rad]: the laws' K2, for low-frequency learning. Seen from z2 the network is a
+    ``z2_gain`` (n,) [N·m·s/rad]: the laws' K2 (the smaller of the two per joint), for low-frequency learning. Seen from z2 the network is a
     filter from z2 to its torque: with S frozen, ‖S‖² Γ (s + λ) / (s (s + κΓ + λ)), a gain ‖S‖²/κ between λ and
     κΓ whatever the joint (up to 14 N·m·s/rad with the shipped κ = 0.1 and 16 corner nodes of variance 1.5), on top
     of K2. A wrist whose K2 is 0.1-1 (its inertia bounds K2 through the loop's lag,
@@ -109,11 +111,15 @@ def make_compensator(cfg, ref, robot=None, z1_gain=None, z2_gain=None) -> RBFCom
 
     which is the same network with its output multiplied by r_i (Ŵ' = r_i Ŵ obeys the law with these
     settings): the same corner frequencies, and a mid-band gain at most K2_i. r = 1 where K2 >= 14
-    (every joint of the shipped Panda config, K2 = 40: unchanged).
+    (every joint of the shipped Panda config, K2 = 40: Γ, σ, κ unchanged; its α̇ scale does change, above).
     """
     n = ref.q_r.shape[-1]
     gamma = cfg.gamma if robot is None else scaled_gamma(cfg.gamma, robot)
     sigma, kappa = cfg.sigma, cfg.lf_gain
+    if z2_gain is not None:
+        K2 = torch.as_tensor(z2_gain, dtype=torch.float64)
+        if not bool((torch.isfinite(K2) & (K2 > 0)).all()):
+            raise ValueError(f"K2: must be finite and > 0 per joint, got {K2.tolist()}")
     if z2_gain is not None and cfg.adaptation == "low_frequency" and cfg.lf_gain > 0:
         gain = network_z2_gain(cfg, n)
         r = torch.clamp(torch.as_tensor(z2_gain, dtype=torch.float64).expand(n) / gain, max=1.0)
@@ -148,11 +154,28 @@ def make_compensator(cfg, ref, robot=None, z1_gain=None, z2_gain=None) -> RBFCom
                           adaptation=cfg.adaptation, lf_gain=kappa, lf_bandwidth=cfg.lf_bandwidth)
 
 
-def shared_z1_gain(settings) -> list[float]:
-    """g = k + 1/K2 per joint from a settings block's ``adaptive_nn`` (k, K2): the z1 gain both learned laws share
-    at home (the ABLF's k_i k_a k_b; :func:`torch_hri.inner.defaults.comparator_gain`), for the networks' α̇
-    scale (both networks get the same)."""
-    return [x + 1.0 / b for x, b in zip(settings.adaptive_nn.k, settings.adaptive_nn.K2)]
+def shared_z1_gain(settings, robot) -> list[float]:
+    """g per joint for a settings block: the larger of the ABLF's linearised z1 gain at home, k_i k_a k_b (the eq. 39
+    bounds at home, :func:`torch_hri.inner.defaults.home_bounds`; with ``bounds: constant`` its finite k_a, k_b),
+    and the comparator's k. Both networks get the α̇ scale of this g (:func:`make_compensator`)."""
+    from .defaults import home_bounds
+
+    ab = settings.ablf
+    ka, kb = home_bounds(robot, ab.bound_margin, ab.continuous_bound)
+    if ab.bounds == "constant":
+        if ab.k_a is not None:
+            ka = torch.where(torch.isfinite(torch.tensor(ab.k_a, dtype=torch.float64)),
+                             torch.tensor(ab.k_a, dtype=torch.float64), ka)
+        if ab.k_b is not None:
+            kb = torch.where(torch.isfinite(torch.tensor(ab.k_b, dtype=torch.float64)),
+                             torch.tensor(ab.k_b, dtype=torch.float64), kb)
+    g = torch.tensor(ab.k_i, dtype=torch.float64) * ka * kb
+    return torch.maximum(g, torch.tensor(settings.adaptive_nn.k, dtype=torch.float64)).tolist()
+
+
+def _network_z2_gains(settings) -> list[float]:
+    """The smaller of the two laws' K2 per joint: the one network both get is scaled to it (:func:`make_compensator`)."""
+    return [min(a, b) for a, b in zip(settings.ablf.K2, settings.adaptive_nn.K2)]
 
 
 def _arm_pd(ctx: ControllerContext, _):
@@ -168,7 +191,7 @@ def _arm_pid(ctx: ControllerContext, _):
 
 def _arm_adaptive_nn(ctx: ControllerContext, _):
     s, robot = ctx.settings, ctx.robot
-    comp = make_compensator(s.nn, ctx.reference, robot, z1_gain=shared_z1_gain(s), z2_gain=s.adaptive_nn.K2)
+    comp = make_compensator(s.nn, ctx.reference, robot, z1_gain=shared_z1_gain(s, robot), z2_gain=_network_z2_gains(s))
     inner = AdaptiveNNController(robot, comp, k_i=s.adaptive_nn.k, K2=s.adaptive_nn.K2, barrier=ctx.barrier,
                                  validate=ctx.validate)
     return GravityCompensated(inner, robot)
@@ -178,8 +201,8 @@ def _arm_ablf(network: bool):
     def build(ctx: ControllerContext, _):
         b, robot = ctx.settings.ablf, ctx.robot
         # the same network as adaptive_nn's (the fair comparison): its α̇ scale from the shared z1 gain
-        comp = (make_compensator(ctx.settings.nn, ctx.reference, robot, z1_gain=shared_z1_gain(ctx.settings),
-                                 z2_gain=ctx.settings.adaptive_nn.K2)
+        comp = (make_compensator(ctx.settings.nn, ctx.reference, robot, z1_gain=shared_z1_gain(ctx.settings, robot),
+                                 z2_gain=_network_z2_gains(ctx.settings))
                 if network else None)
         if b.t_max is None:
             inner = ABLFController(robot, ctx.barrier, k_i=b.k_i, K2=b.K2, compensator=comp, pinv=b.pinv, eps=b.eps,

@@ -219,7 +219,8 @@ def scale_gains(controller: str, gains: Mapping, s) -> dict:
     ζ = K_d / (2 √(K_p m)) and the loop's continuous-time poles move towards the origin by c.
 
     pd: K·s, D·√s; pid: also K_I·s^{3/2} (the integral's pole follows); ablf: k_i·√s, K2·√s
-    (K_p = K2 k_i k_a k_b); adaptive_nn: k·√s, K2·√s (K_p = 1 + K2 k: the 1 is not scaled)."""
+    (K_p = K2 k_i k_a k_b); adaptive_nn: K2·√s and k such that K_p = 1 + K2 k is × s too (k' = (s (1 + K2 k) − 1) /
+    (K2 √s), at least k √s / 2)."""
     if isinstance(s, torch.Tensor):  # one factor per joint, (n,)
         s = s.to(torch.float64)
         c = s.sqrt()
@@ -234,7 +235,12 @@ def scale_gains(controller: str, gains: Mapping, s) -> dict:
     if controller in ("ablf", "ablf_nn", "ablf_no_nn"):
         return {"k_i": g["k_i"] * c, "K2": g["K2"] * c}
     if controller == "adaptive_nn":
-        return {"k": g["k"] * c, "K2": g["K2"] * c}
+        # K_p = 1 + K2 k: the whole stiffness × s (as the ABLF's, so a matched pair stays matched), with K2 × √s,
+        # i.e. k' = (s (1 + K2 k) − 1) / (K2 √s); floored at k √s / 2 (comparator_gain's floor) where the 1 alone
+        # exceeds the target
+        K2s = g["K2"] * c
+        k = torch.maximum((s * (1.0 + g["K2"] * g["k"]) - 1.0) / K2s, 0.5 * g["k"] * c)
+        return {"k": k, "K2": K2s}
     raise ValueError(f"controller: expected one of {tuple(CONTROLLER_KEYS)}, got {controller!r}")
 
 
