@@ -41,8 +41,8 @@ home pose q_h: the joint inertia m_i = M(q_h)_ii (armature included) and the tor
   (Panda: g ≈ [200, 147, 196, 105, 140, 149, 104] 1/s). The match holds at home: with the
   time-varying bounds of eq. 39 the ABLF's gain k_i k_a(q_r) k_b(q_r) follows the reference along the
   task (it is largest where q_r is mid-range), the comparator's stays g. The stability check below
-  slows the pair by the same factors per joint (s_i: both gains × √s_i), so the match survives it up to the
-  comparator's unscaled 1: (1 − s_i) N·m/rad more stiffness on a slowed joint.
+  slows the pair by the same factors per joint (s_i: both stiffnesses × s_i, both K2 × √s_i; the comparator's k
+  absorbs its unscaled 1, :func:`~torch_hri.inner.stability.scale_gains`), so the match survives it.
 
   The comparator's law is τ = −z1 − K2 z2 − ..., so its linearised stiffness is 1 + K2 k against the ABLF's
   K2 k_i k_a k_b = K2 g: with k = g − 1/K2 both are K2 g, and both dampings K2 (:func:`comparator_gain`). The 1
