@@ -156,6 +156,9 @@ def test_both_networks_scale_alpha_dot_by_the_shared_z1_gain():
     _matched(cfg2.tuned.ablf.k_i, cfg2.tuned.adaptive_nn.k, ka, kb, cfg2.tuned.ablf.K2, rtol=1e-9)
     ka0, kb0 = home_bounds(arm, cfg.tuned.ablf.bound_margin)
     g = torch.tensor(cfg.tuned.ablf.k_i, dtype=torch.float64) * ka0 * kb0  # the ABLF's z1 gain at home
+    # = the comparator's k + 1/K2 for the matched pair (what the networks' α̇ scale is computed from)
+    torch.testing.assert_close(g, torch.tensor(cfg.tuned.adaptive_nn.k, dtype=torch.float64)
+                               + 1.0 / torch.tensor(cfg.tuned.adaptive_nn.K2, dtype=torch.float64), rtol=1e-9, atol=0)
     qdd = ref.qdd_r.abs().amax(0)
     want = torch.maximum(torch.maximum(qdd, torch.full_like(qdd, cfg.tuned.nn.scale_floor[3])),
                          g * ALPHA_DOT_VELOCITY_ERROR)

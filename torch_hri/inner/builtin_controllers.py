@@ -154,23 +154,15 @@ def make_compensator(cfg, ref, robot=None, z1_gain=None, z2_gain=None) -> RBFCom
                           adaptation=cfg.adaptation, lf_gain=kappa, lf_bandwidth=cfg.lf_bandwidth)
 
 
-def shared_z1_gain(settings, robot) -> list[float]:
-    """g per joint for a settings block: the larger of the ABLF's linearised z1 gain at home, k_i k_a k_b (the eq. 39
-    bounds at home, :func:`torch_hri.inner.defaults.home_bounds`; with ``bounds: constant`` its finite k_a, k_b),
-    and the comparator's k. Both networks get the α̇ scale of this g (:func:`make_compensator`)."""
-    from .defaults import home_bounds
-
-    ab = settings.ablf
-    ka, kb = home_bounds(robot, ab.bound_margin, ab.continuous_bound)
-    if ab.bounds == "constant":
-        if ab.k_a is not None:
-            ka = torch.where(torch.isfinite(torch.tensor(ab.k_a, dtype=torch.float64)),
-                             torch.tensor(ab.k_a, dtype=torch.float64), ka)
-        if ab.k_b is not None:
-            kb = torch.where(torch.isfinite(torch.tensor(ab.k_b, dtype=torch.float64)),
-                             torch.tensor(ab.k_b, dtype=torch.float64), kb)
-    g = torch.tensor(ab.k_i, dtype=torch.float64) * ka * kb
-    return torch.maximum(g, torch.tensor(settings.adaptive_nn.k, dtype=torch.float64)).tolist()
+def shared_z1_gain(settings, robot=None) -> list[float]:
+    """g = k + 1/K2 per joint from a settings block's ``adaptive_nn`` (k, K2): the comparator's stiffness over K2,
+    (1 + K2 k) / K2, which for a matched pair is the ABLF's k_i k_a k_b at home, also after the stability check
+    slowed them (:func:`~torch_hri.inner.stability.scale_gains` keeps 1 + K2 k = K2 k_i k_a k_b; only the g/2 floor
+    of :func:`~torch_hri.inner.defaults.comparator_gain` breaks it). Both networks get the α̇ scale of this g
+    (:func:`make_compensator`). For an unmatched pair (the ``paper`` block: k_i = 50 against k = 50) it is the
+    comparator's: the ABLF's 8-times-larger gain would give its network an 8-times-larger α̇ scale, and the
+    paper-settings ABLF, unstable with the sensing's lag (docs/panda.md), then left its barrier on the Panda."""
+    return [x + 1.0 / b for x, b in zip(settings.adaptive_nn.k, settings.adaptive_nn.K2)]
 
 
 def _network_z2_gains(settings) -> list[float]:
