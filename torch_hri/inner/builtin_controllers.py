@@ -88,8 +88,8 @@ def make_compensator(cfg, ref, robot=None, z1_gain=None, z2_gain=None) -> RBFCom
     offset = centre of q_r (q) and 0 (velocities); scale = half-range of q_r (q), max|q̇_r| (q̇ and α),
     max|q̈_r| (α̇), each floored by ``scale_floor``. ``ref.q_r, ref.qd_r, ref.qdd_r``: (T, n).
 
-    ``z1_gain`` (n,) [1/s]: the laws' linearised z1 gain g (:func:`shared_z1_gain`: the ABLF's k_i k_a k_b at
-    home, or the comparator's k where larger). α differs from q̇_r by g z1, small while tracking; α̇ = q̈_r − g ż1 near z1 = 0 is not small: its
+    ``z1_gain`` (n,) [1/s]: the laws' linearised z1 gain g (:func:`shared_z1_gain`: k + 1/K2, the ABLF's k_i k_a k_b
+    at home for a matched pair). α differs from q̇_r by g z1, small while tracking; α̇ = q̈_r − g ż1 near z1 = 0 is not small: its
     feedback part is the velocity error times g (200 1/s on a ±2π joint), and a slow task's q̈_r scale
     (often the 0.5 floor) makes the network's α̇ input a velocity feedback path of gain ~ Ŵ g / s_α̇ with a sign
     the weights choose. On the Menagerie xArm7 that path rang at the Nyquist rate (torque rate p99 ~2000
