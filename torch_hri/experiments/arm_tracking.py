@@ -357,15 +357,16 @@ def resolve_config(cfg: PandaTrackingConfig, robot, dt: float) -> tuple[PandaTra
         follow(an, "K2", K2n, ab, "K2", K2a, list)
         fill(ab, "K2", f"{name}.ablf.K2", lambda: gains(mg, cg).K2.tolist())
         fill(an, "K2", f"{name}.adaptive_nn.K2", lambda: gains(mg, cg).K2.tolist())
-        # the same linearised stiffness: K2a k_i k_a k_b = 1 + K2n k (the comparator's −z1 term is the 1)
-        follow(ab, "k_i", ki, an, "k", k, lambda v: [max((a * x * p - 1.0) / b, 0.5 * x * p)  # comparator_gain's floor
-                                                      for x, p, a, b in zip(v, kakb, ab.K2, an.K2)])
+        # the same linearised stiffness: K2a k_i k_a k_b = 1 + K2n k (the comparator's −z1 term is the 1), with
+        # comparator_gain's floor k >= g/2
+        to_k = lambda v: [max((a * x * p - 1.0) / b, 0.5 * x * p)  # noqa: E731
+                          for x, p, a, b in zip(v, kakb, ab.K2, an.K2)]
+        follow(ab, "k_i", ki, an, "k", k, to_k)
         follow(an, "k", k, ab, "k_i", ki, lambda v: [(1.0 + b * x) / (a * p)
                                                       for x, p, a, b in zip(v, kakb, ab.K2, an.K2)])
         fill(ab, "k_i", f"{name}.ablf.k_i", lambda: gains(mg, cg).k_i.tolist())
         # both were null: the comparator's k from the derived k_i and the K2s resolved above (an explicit K2 included)
-        follow(ab, "k_i", ki, an, "k", k, lambda v: [max((a * x * p - 1.0) / b, 0.5 * x * p)
-                                                      for x, p, a, b in zip(v, kakb, ab.K2, an.K2)])
+        follow(ab, "k_i", ki, an, "k", k, to_k)
         if ab.bounds == "constant":  # with joint-limit bounds k_a, k_b stay null: they are not used
             limits = "the distance from the reference to the margined joint limits along the task"
             fill(ab, "k_a", f"{name}.ablf.k_a", [math.inf] * n, limits)

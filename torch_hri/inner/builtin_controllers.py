@@ -117,12 +117,11 @@ def make_compensator(cfg, ref, robot=None, z1_gain=None, z2_gain=None) -> RBFCom
     gamma = cfg.gamma if robot is None else scaled_gamma(cfg.gamma, robot)
     sigma, kappa = cfg.sigma, cfg.lf_gain
     if z2_gain is not None:
-        K2 = torch.as_tensor(z2_gain, dtype=torch.float64)
+        K2 = torch.as_tensor(z2_gain, dtype=torch.float64).expand(n)
         if not bool((torch.isfinite(K2) & (K2 > 0)).all()):
             raise ValueError(f"K2: must be finite and > 0 per joint, got {K2.tolist()}")
     if z2_gain is not None and cfg.adaptation == "low_frequency" and cfg.lf_gain > 0:
-        gain = network_z2_gain(cfg, n)
-        r = torch.clamp(torch.as_tensor(z2_gain, dtype=torch.float64).expand(n) / gain, max=1.0)
+        r = torch.clamp(K2 / network_z2_gain(cfg, n), max=1.0)
         if bool((r < 1.0).any()):
             gamma = (torch.as_tensor(gamma, dtype=torch.float64).expand(n) * r).tolist()
             sigma = (cfg.sigma / r).tolist()
@@ -154,7 +153,7 @@ def make_compensator(cfg, ref, robot=None, z1_gain=None, z2_gain=None) -> RBFCom
                           adaptation=cfg.adaptation, lf_gain=kappa, lf_bandwidth=cfg.lf_bandwidth)
 
 
-def shared_z1_gain(settings, robot=None) -> list[float]:
+def shared_z1_gain(settings) -> list[float]:
     """g = k + 1/K2 per joint from a settings block's ``adaptive_nn`` (k, K2): the comparator's stiffness over K2,
     (1 + K2 k) / K2, which for a matched pair is the ABLF's k_i k_a k_b at home, also after the stability check
     slowed them (:func:`~torch_hri.inner.stability.scale_gains` keeps 1 + K2 k = K2 k_i k_a k_b; only the g/2 floor
@@ -183,7 +182,7 @@ def _arm_pid(ctx: ControllerContext, _):
 
 def _arm_adaptive_nn(ctx: ControllerContext, _):
     s, robot = ctx.settings, ctx.robot
-    comp = make_compensator(s.nn, ctx.reference, robot, z1_gain=shared_z1_gain(s, robot), z2_gain=_network_z2_gains(s))
+    comp = make_compensator(s.nn, ctx.reference, robot, z1_gain=shared_z1_gain(s), z2_gain=_network_z2_gains(s))
     inner = AdaptiveNNController(robot, comp, k_i=s.adaptive_nn.k, K2=s.adaptive_nn.K2, barrier=ctx.barrier,
                                  validate=ctx.validate)
     return GravityCompensated(inner, robot)
@@ -193,7 +192,7 @@ def _arm_ablf(network: bool):
     def build(ctx: ControllerContext, _):
         b, robot = ctx.settings.ablf, ctx.robot
         # the same network as adaptive_nn's (the fair comparison): its α̇ scale from the shared z1 gain
-        comp = (make_compensator(ctx.settings.nn, ctx.reference, robot, z1_gain=shared_z1_gain(ctx.settings, robot),
+        comp = (make_compensator(ctx.settings.nn, ctx.reference, robot, z1_gain=shared_z1_gain(ctx.settings),
                                  z2_gain=_network_z2_gains(ctx.settings))
                 if network else None)
         if b.t_max is None:

@@ -351,7 +351,7 @@ def stable_gains(robot, dt: float, gains: Mapping[str, Mapping], *, k_a=None, k_
                         max(a, b) for a, b in zip(rho_of(x), worst("pid", scale_gains("pid", {**g, "K_I": KI}, x))))
                     s, _ = _joint_scales(both, rmax, s_min, len(q), common_fallback=False)
                     if s is None:
-                        c, _ = _largest_passing_scale(lambda x: rho_of(x), rmax, s_min)
+                        c, _ = _largest_passing_scale(rho_of, rmax, s_min)
                         s = torch.full((len(q),), c, dtype=torch.float64)
                 if s is None:
                     s, _ = _joint_scales(rho_of, rmax, s_min, len(q))
