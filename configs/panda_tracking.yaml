@@ -54,6 +54,9 @@ tuned:   # ours: 4x the paper's K2, k_i <= 10 (a 1 ms delay and libfranka's filt
     K2: [40, 40, 40, 40, 40, 40, 40]
     bounds: joint_limits
     bound_margin: 0.05
+    # the linear gain k_i k_a k_b held at its home value along the circle (k_i constant lets joints 4 and 6 run
+    # at 0.966 and 0.984 of it, eq. 39's bounds); the paper block keeps eq. 35 as printed (gain_schedule: paper)
+    gain_schedule: home
     t_max: 1.0            # bounded virtual control |alpha - qd_r| <= 1 rad/s (torch_hri.inner.bounded_ablf); idle while tracking
     freeze_above: 0.5     # no adaptation while |z2| > 0.5 rad/s (saturated transients)
   adaptive_nn:

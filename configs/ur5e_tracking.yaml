@@ -77,6 +77,7 @@ tuned:
     freeze_above: null
     pinv: damped
     eps: 0.001
+    gain_schedule: home # the linear gain k_i k_a k_b held at its home value (the comparator's), as the Panda's
   adaptive_nn:
     k: null
     K2: null

@@ -165,3 +165,43 @@ def test_both_networks_scale_alpha_dot_by_the_shared_z1_gain():
     torch.testing.assert_close(na.rbf.scale[:, 3], want, rtol=1e-12, atol=0)
     assert bool((na.rbf.scale[:, 3] >= 1.25 - 1e-9).all())  # g >= 50 1/s on every UR5e joint: at least 1.25
     assert not any(isinstance(m, BoundedABLFController) for m in ctrls["ablf_nn"].modules())
+
+
+def test_tuned_ablf_holds_the_shared_linear_gain_along_the_task():
+    """gain_schedule "home" (the tuned blocks): the built ABLF holds k_i k_a k_b at its home value, which is the
+    comparator's stiffness over K2, at every sample of the reference (∂T/∂z1 by central differences through the
+    controller's own virtual control); the paper block keeps eq. 35 as printed; an unknown mode is refused by name."""
+    from torch_hri.experiments.arm_tracking import build_controllers, make_plant, make_reference
+    from torch_hri.inner.controllers import ABLFController, virtual_control
+
+    arm = _arm("ur5e.xml")
+    cfg = robot_agnostic_config()
+    assert cfg.tuned.ablf.gain_schedule == "home" and cfg.paper.ablf.gain_schedule == "paper"
+    cfg.sim.t_final = 0.5
+    plant = make_plant(cfg, kinematics=arm)
+    try:
+        cfg, _ = resolve_config(cfg, arm, plant.dt)
+    finally:
+        plant.close()
+    ref = make_reference(arm, cfg.task, cfg.sim.t_final, 0.002)
+    built = {}
+    for block in ("tuned", "paper"):
+        ctrls, _ = build_controllers(cfg, arm, ref, getattr(cfg, block), ["ablf_nn"])
+        built[block] = next(m for m in ctrls["ablf_nn"].modules() if isinstance(m, ABLFController))
+    held, paper = built["tuned"], built["paper"]
+    assert held.holds_gain and not paper.holds_gain
+    ka0, kb0 = home_bounds(arm, cfg.tuned.ablf.bound_margin)
+    torch.testing.assert_close(held.gain_hold, ka0 * kb0, rtol=1e-12, atol=0)
+    bar = held.barrier
+    q_r = ref.q_r[::25]
+    ka, kb = bar.bounds(q_r)
+    z, h = torch.zeros_like(q_r), 1e-7
+    T = lambda z1: virtual_control(q_r + z1, z, q_r, z, z, held.k_i, ka, kb, bar.p, bar.time_varying,  # noqa: E731
+                                   bar.moving, held.gain_hold).T
+    slope = (T(z + h) - T(z - h)) / (2 * h)
+    stiff = (1.0 + torch.tensor(cfg.tuned.adaptive_nn.K2, dtype=torch.float64)
+             * torch.tensor(cfg.tuned.adaptive_nn.k, dtype=torch.float64)) / held.K2
+    torch.testing.assert_close(slope, stiff.expand_as(slope), rtol=1e-6, atol=0)
+    assert float((paper.k_i * ka * kb / stiff - 1).abs().max()) > 1e-3  # eq. 35 as printed drifts from it
+    with pytest.raises(ValueError, match="tuned.ablf.gain_schedule"):
+        apply_overrides(robot_agnostic_config(), ["tuned.ablf.gain_schedule=fixed"]).validate()

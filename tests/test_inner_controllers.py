@@ -65,6 +65,80 @@ def test_alpha_dot_matches_finite_difference(bar, time_varying):
     assert float(ad.abs().max()) > 1.0  # T' contributes, not only q̈_r
 
 
+@pytest.mark.parametrize("moving", [None, (True, False)])
+def test_held_gain_alpha_dot_matches_finite_difference(moving):
+    """hold = k_a,0 k_b,0: α̇ (with the held gain's own motion) against central differences of α along a path,
+    also with one joint on constant bounds (a continuous joint's barrier)."""
+    const = None if moving is None else [not m for m in moving]
+    b = AsymmetricBarrier([1.0, 0.8], [1.2, 0.9], lower=[-1.5, -1.2], upper=[1.6, 1.4], constant=const)
+    k = torch.tensor([50.0, 20.0], dtype=D)
+    q0 = torch.tensor([0.9, -0.4], dtype=D)
+    a0, b0 = b.bounds(q0)
+    hold = a0 * b0
+
+    def vc(tt):
+        q, qd, q_r, qd_r, qdd_r = _traj(tt)
+        ka, kb = b.bounds(q_r)
+        return virtual_control(q, qd, q_r, qd_r, qdd_r, k, ka, kb, b.p, b.time_varying, b.moving, hold)
+
+    t = torch.linspace(0.1, 3.0, 7, dtype=D)
+    h = 1e-6
+    fd = (vc(t + h).alpha - vc(t - h).alpha) / (2 * h)
+    torch.testing.assert_close(vc(t).alpha_dot, fd, rtol=1e-6, atol=1e-6)
+    # the held gain's motion matters: dropping it (the plain eq. 39 Ṫ with the scheduled k) misses the difference
+    q, qd, q_r, qd_r, qdd_r = _traj(t)
+    ka, kb = b.bounds(q_r)
+    plain = virtual_control(q, qd, q_r, qd_r, qdd_r, k * hold / (ka * kb), ka, kb, b.p, b.time_varying, b.moving)
+    assert float((plain.alpha_dot - fd).abs().max()) > 1e-3
+
+
+def test_held_gain_keeps_the_linear_gain_along_the_reference():
+    """∂T/∂z1 at z1 = 0 is k_i k_a,0 k_b,0 wherever q_r is (central differences in z1), while eq. 35 as printed
+    gives k_i k_a(q_r) k_b(q_r); at q0 itself the two laws are the same."""
+    b = AsymmetricBarrier([1.0, 0.8], [1.2, 0.9], lower=[-1.5, -1.2], upper=[1.6, 1.4])
+    k = torch.tensor([50.0, 20.0], dtype=D)
+    q0 = torch.tensor([0.0, 0.1], dtype=D)
+    a0, b0 = b.bounds(q0)
+    q_r = torch.tensor([[0.0, 0.1], [1.4, -1.0], [-1.3, 1.2]], dtype=D)
+    ka, kb = b.bounds(q_r)
+    z = torch.zeros_like(q_r)
+    h = 1e-7
+    T = lambda z1, hold: virtual_control(q_r + z1, z, q_r, z, z, k, ka, kb, b.p, True, None, hold).T  # noqa: E731
+    slope_held = (T(z + h, a0 * b0) - T(z - h, a0 * b0)) / (2 * h)
+    slope_paper = (T(z + h, None) - T(z - h, None)) / (2 * h)
+    torch.testing.assert_close(slope_held, (k * a0 * b0).expand(3, 2), rtol=1e-7, atol=0)
+    torch.testing.assert_close(slope_paper, k * ka * kb, rtol=1e-7, atol=0)
+    assert float((slope_paper[1:] / slope_held[1:]).min()) < 0.35  # near a limit eq. 35 loses most of it
+    torch.testing.assert_close(slope_held[0], slope_paper[0], rtol=1e-12, atol=0)
+    # inside the bounds T keeps the sign of z1 and vanishes on them (the barrier argument needs only k > 0)
+    for z1 in (0.5 * kb, -0.5 * ka):
+        assert bool((T(z1, a0 * b0) * z1 > 0).all())
+    torch.testing.assert_close(T(kb, a0 * b0), torch.zeros_like(kb), atol=1e-12, rtol=0)
+
+
+def test_held_gain_controller(arm):
+    """ABLFController(hold_gain_at=q0): the law of virtual_control's hold, the same as k_i constant at q_r = q0,
+    and a pose outside the bounds is refused naming the argument."""
+    b = AsymmetricBarrier([1.0, 0.8], [1.2, 0.9], lower=[-1.5, -1.2], upper=[1.6, 1.4])
+    q0 = torch.tensor([0.2, -0.3], dtype=D)
+    held = ABLFController(arm, b, k_i=[30.0, 12.0], K2=[3.0, 2.0], hold_gain_at=q0)
+    paper = ABLFController(arm, b, k_i=[30.0, 12.0], K2=[3.0, 2.0])
+    g = torch.Generator().manual_seed(3)
+    q, qd, f = torch.randn(4, 2, generator=g, dtype=D) * 0.05, torch.randn(4, 2, generator=g, dtype=D), torch.zeros(4, 2, dtype=D)
+    z = torch.zeros(4, 2, dtype=D)
+    t_same, _ = held(q0 + q, qd, q0.expand(4, 2), z, z, f)
+    t_paper, _ = paper(q0 + q, qd, q0.expand(4, 2), z, z, f)
+    torch.testing.assert_close(t_same, t_paper, rtol=1e-12, atol=1e-12)
+    q_r = torch.tensor([1.3, 1.1], dtype=D).expand(4, 2)
+    t_held, _ = held(q_r + q, qd, q_r, z, z, f)
+    t_pap2, _ = paper(q_r + q, qd, q_r, z, z, f)
+    assert float((t_held - t_pap2).abs().max()) > 1e-3
+    with pytest.raises(ValueError, match="hold_gain_at"):
+        ABLFController(arm, b, hold_gain_at=torch.tensor([1.7, 0.0], dtype=D))
+    with pytest.raises(ValueError, match="hold_gain_at"):
+        ABLFController(arm, b, hold_gain_at=torch.tensor([0.0], dtype=D))
+
+
 def test_T_prime_and_V1_gradient(bar):
     k = torch.tensor([50.0, 20.0], dtype=D)
     z = torch.tensor([[-0.9, 0.5], [0.3, -0.7], [1.1, 0.85], [-0.2, -0.01]], dtype=D)

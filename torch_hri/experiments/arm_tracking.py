@@ -143,6 +143,10 @@ class NNConfig:
     lf_bandwidth: float = 2.0  # rad/s, λ of the low-frequency law
 
 
+#: ablf.gain_schedule modes (ABLFConfig)
+GAIN_SCHEDULES = ("paper", "home")
+
+
 @dataclasses.dataclass
 class ABLFConfig:
     # per-joint gains; null: derived from the robot model at the control period (torch_hri.inner.defaults)
@@ -166,6 +170,10 @@ class ABLFConfig:
     freeze_above: Optional[float] = None  # rad/s: no adaptation while |z2| > freeze_above; null: always
     pinv: str = "damped"  # damped ((z2ᵀ)⁺ = z2/(‖z2‖² + ε²)), exact or substitute
     eps: float = 1e-3  # ε of the damped (z2ᵀ)⁺
+    # "paper": k_i constant (eq. 35 as printed), so the linear gain k_i k_a k_b follows eq. 39's bounds along the
+    # task; "home": the linear gain held at its value at home, k_i(t) = k_i k_a(q_h) k_b(q_h) / (k_a(t) k_b(t))
+    # (torch_hri.inner.controllers.virtual_control): the gain the stability check and the comparator were given
+    gain_schedule: str = "paper"
 
 
 @dataclasses.dataclass
@@ -230,6 +238,9 @@ class PandaTrackingConfig:
             s = getattr(self, name)
             if s.ablf.bounds not in ("joint_limits", "constant"):
                 raise ValueError(f"{name}.ablf.bounds: expected 'joint_limits' or 'constant', got {s.ablf.bounds!r}")
+            if s.ablf.gain_schedule not in GAIN_SCHEDULES:
+                raise ValueError(f"{name}.ablf.gain_schedule: expected one of {list(GAIN_SCHEDULES)}, got "
+                                 f"{s.ablf.gain_schedule!r}")
             if not s.ablf.bound_margin >= 0:
                 raise ValueError(f"{name}.ablf.bound_margin: must be >= 0, got {s.ablf.bound_margin}")
             cb = s.ablf.continuous_bound

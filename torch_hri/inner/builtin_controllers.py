@@ -195,12 +195,15 @@ def _arm_ablf(network: bool):
         comp = (make_compensator(ctx.settings.nn, ctx.reference, robot, z1_gain=shared_z1_gain(ctx.settings),
                                  z2_gain=_network_z2_gains(ctx.settings))
                 if network else None)
+        # gain_schedule "home": the linear gain k_i k_a k_b held at home, the one the comparator shares
+        hold = robot.q_home if getattr(b, "gain_schedule", "paper") == "home" else None
         if b.t_max is None:
             inner = ABLFController(robot, ctx.barrier, k_i=b.k_i, K2=b.K2, compensator=comp, pinv=b.pinv, eps=b.eps,
-                                   validate=ctx.validate)
+                                   validate=ctx.validate, hold_gain_at=hold)
         else:  # the bounded virtual control for saturating torques (torch_hri.inner.bounded_ablf)
             inner = BoundedABLFController(robot, ctx.barrier, k_i=b.k_i, K2=b.K2, compensator=comp, pinv=b.pinv,
-                                          eps=b.eps, t_max=b.t_max, freeze_above=b.freeze_above, validate=ctx.validate)
+                                          eps=b.eps, t_max=b.t_max, freeze_above=b.freeze_above, validate=ctx.validate,
+                                          hold_gain_at=hold)
         return GravityCompensated(inner, robot)
 
     return build

@@ -213,7 +213,7 @@ VirtualControl.__doc__ = """The ABLF virtual control (eqs 35–36) and the barri
 
 def virtual_control(q: Tensor, qd: Tensor, q_r: Tensor, qd_r: Tensor, qdd_r: Tensor, k_i: Tensor, k_a: Tensor,
                     k_b: Tensor, p: int = 1, time_varying: bool = False,
-                    moving: Optional[Tensor] = None) -> VirtualControl:
+                    moving: Optional[Tensor] = None, hold: Optional[Tensor] = None) -> VirtualControl:
     """The ABLF virtual control of eq. 35 with analytic α̇, and the barrier terms of eq. 46.
 
     ::
@@ -225,6 +225,14 @@ def virtual_control(q: Tensor, qd: Tensor, q_r: Tensor, qd_r: Tensor, qdd_r: Ten
     With ``time_varying`` bounds (eq. 39 from joint limits: k̇_a = q̇_r, k̇_b = −q̇_r) Ṫ gains
     k_i z1 (k_b − z1 − k_a − z1) q̇_r, i.e. Ṫ = ∂T/∂z1 q̇ − k_i (k_a + z1)(k_b − z1) q̇_r.
 
+    The linearised gain of T about z1 = 0 is k_i k_a k_b: with eq. 39's bounds it follows the reference
+    (a joint whose reference nears a limit loses stiffness as k_a k_b shrinks, one whose home sits near a
+    limit gains it along the task). ``hold`` = k_a,0 k_b,0 (n,), the bounds' product at a reference pose,
+    holds it at k_i k_a,0 k_b,0 instead: the gain becomes k(t) = k_i k_a,0 k_b,0 / (k_a k_b) > 0 and
+    Ṫ gains k̇ (k_a + z1)(k_b − z1) z1 with k̇ = −k (k̇_a k_b + k_a k̇_b)/(k_a k_b) = −k q̇_r (k_b − k_a)/(k_a k_b)
+    on the moving joints (0 on constant ones). T keeps the sign of z1 inside the bounds and vanishes on them,
+    so the barrier argument (which needs k > 0 only) is unchanged; ``s`` uses k(t).
+
     Args:
         q, qd: (*B, n) joint position / velocity.
         q_r, qd_r, qdd_r: (*B, n) reference and its derivatives (may broadcast).
@@ -235,6 +243,7 @@ def virtual_control(q: Tensor, qd: Tensor, q_r: Tensor, qd_r: Tensor, qdd_r: Ten
         time_varying: the bounds move with q_r (``barrier.time_varying``).
         moving: (n,) bool, with ``time_varying``: the joints whose bounds move (``barrier.moving``; the
             others, continuous joints, keep constant bounds: Ṫ = ∂T/∂z1 (q̇ − q̇_r) there); None: all.
+        hold: (n,) k_a,0 k_b,0 > 0, the linear gain held at k_i·hold (None: eq. 35 as printed, k_i constant).
 
     Returns:
         :class:`VirtualControl` (z1, z2, α, α̇, T, Ṫ and the barrier terms c, s, den, κ^{2p}, gap).
@@ -243,6 +252,8 @@ def virtual_control(q: Tensor, qd: Tensor, q_r: Tensor, qd_r: Tensor, qdd_r: Ten
     z1 = q - q_r
     a = k_a + z1
     b = k_b - z1
+    if hold is not None:
+        k_i = k_i * hold / (k_a * k_b)
     kab = k_i * a * b
     T = kab * z1
     kzba = k_i * z1 * (b - a)
@@ -251,6 +262,8 @@ def virtual_control(q: Tensor, qd: Tensor, q_r: Tensor, qd_r: Tensor, qdd_r: Ten
         # eq. 39 bounds move with q_r: k̇_a = q̇_r, k̇_b = −q̇_r, so the extra term
         # k z1 (b k̇_a + a k̇_b) = k z1 (b − a) q̇_r and Ṫ = ∂T/∂z1 (q̇ − q̇_r) + k z1 (b − a) q̇_r
         Tdot = torch.addcmul(dT * qd, kab, qd_r, value=-1.0)
+        if hold is not None:  # the held gain moves too: k̇ T/k = −q̇_r (k_b − k_a)/(k_a k_b) T
+            Tdot = Tdot - qd_r * (k_b - k_a) / (k_a * k_b) * T
         if moving is not None:
             Tdot = torch.where(moving, Tdot, dT * (qd - qd_r))
     else:
@@ -360,8 +373,30 @@ class _ABLFMixin(_GainsMixin):
         k, K2 = self._gains()
         bar = self.barrier
         ka, kb = bar.bounds(q_r)
-        vc = virtual_control(q, qd, q_r, qd_r, qdd_r, k, ka, kb, bar.p, bar.time_varying, bar.moving)
+        hold: Optional[Tensor] = None
+        if self.holds_gain:
+            hold = self.gain_hold
+        vc = virtual_control(q, qd, q_r, qd_r, qdd_r, k, ka, kb, bar.p, bar.time_varying, bar.moving, hold)
         return K2, self._shape_virtual_control(vc, qd, qd_r, qdd_r)
+
+    def _init_gain_hold(self, hold_gain_at: Optional[Tensor], dtype: torch.dtype) -> None:
+        """``hold_gain_at``: a joint position q0 (n,) inside the bounds, or None (eq. 35 as printed). With q0 the
+        linear gain k_i k_a k_b is held at its value there, k_i k_a(q0) k_b(q0) (:func:`virtual_control`'s ``hold``)."""
+        self.holds_gain = hold_gain_at is not None
+        if hold_gain_at is None:
+            self.register_buffer("gain_hold", torch.ones(self.n_dof, dtype=dtype))
+            return
+        q0 = torch.as_tensor(hold_gain_at, dtype=dtype)
+        if q0.shape != (self.n_dof,) or not bool(torch.isfinite(q0).all()):
+            raise ValueError(f"hold_gain_at: expected a finite joint position of shape ({self.n_dof},), got "
+                             f"{q0.tolist() if q0.dim() <= 1 else tuple(q0.shape)}")
+        ka, kb = self.barrier.bounds(q0)
+        prod = (ka * kb).to(dtype).expand(self.n_dof).clone()
+        if not bool((prod > 0).all()):
+            bad = [i for i in range(self.n_dof) if not float(prod[i]) > 0]
+            raise ValueError(f"hold_gain_at: joints {bad} lie outside their barrier bounds there (k_a k_b = "
+                             f"{[float(prod[i]) for i in bad]}); give a pose inside the bounds, e.g. home")
+        self.register_buffer("gain_hold", prod)
 
     def _shape_virtual_control(self, vc: VirtualControl, qd: Tensor, qd_r: Tensor, qdd_r: Tensor) -> VirtualControl:
         """The hook on eq. 35: the virtual control the law uses, from :func:`virtual_control`'s; the identity
@@ -385,11 +420,14 @@ class ABLFController(_NNMixin, _ABLFMixin, InnerController):
         compensator: RBFCompensator or None.
         pinv: one of PINV_MODES; eps: ε of the damped / thresholded inverse.
         torque_limit: optional per-joint |τ| limit (n,).
+        hold_gain_at: optional joint position q0 (n,), e.g. home: the linear gain k_i k_a k_b is held at its
+            value there along the task (:func:`virtual_control`'s ``hold``); None: k_i constant (eq. 35).
     """
 
     def __init__(self, robot: KinematicModel, barrier: AsymmetricBarrier, k_i=50.0, K2=3.0,
                  compensator: Optional[RBFCompensator] = None, pinv: str = "damped", eps: float = 1e-3,
-                 torque_limit=None, validate: bool = True, dtype: torch.dtype = torch.float64) -> None:
+                 torque_limit=None, validate: bool = True, dtype: torch.dtype = torch.float64,
+                 hold_gain_at: Optional[Tensor] = None) -> None:
         super().__init__(robot, barrier, torque_limit, validate, dtype)
         if pinv not in PINV_MODES:
             raise ValueError(f"pinv: expected one of {PINV_MODES}, got {pinv!r}")
@@ -398,6 +436,7 @@ class ABLFController(_NNMixin, _ABLFMixin, InnerController):
         if compensator is not None and compensator.n_dof != self.n_dof:
             raise ValueError(f"compensator: has {compensator.n_dof} joints but the robot has {self.n_dof}")
         self._init_gains(k_i, K2, dtype)
+        self._init_gain_hold(hold_gain_at, dtype)
         self.compensator = compensator
         self.pinv, self.eps = pinv, float(eps)
         self.requires_inside = True
@@ -499,6 +538,7 @@ class ModelBasedABLF(_ABLFMixin, InnerController):
         if pinv not in PINV_MODES:
             raise ValueError(f"pinv: expected one of {PINV_MODES}, got {pinv!r}")
         self._init_gains(k_i, K2, dtype)
+        self._init_gain_hold(None, dtype)
         self.pinv, self.eps, self.include_s = pinv, float(eps), include_s
         self.requires_inside = True
 
