@@ -169,6 +169,42 @@ def test_ik_clamps_a_joint_at_its_limit_and_the_others_reach_the_point(wrist_arm
     assert float((arm.fk(old)[0] - x).norm(dim=-1).max()) > 1e-3
 
 
+def test_a_joint_the_circle_pins_on_its_range_gets_its_posture_moved_and_q_r_stays_smooth(wrist_arm, tmp_path):
+    """The wrist's home is 0.01 rad below its limit: with the home posture the margined IK holds it on the end of
+    its range for 1157 of 2500 samples and q_r(t) has corners (q̈_r 128 rad/s² by the task's own differences);
+    the task moves that joint's posture a quarter of the range in, the wrist then keeps 0.25 rad off the end
+    and q̈_r stays below 0.5 rad/s² on every joint, while the TCP still follows the circle (MuJoCo's site)."""
+    cfg = CircleTaskConfig(radius=0.1, limit_margin=0.07)
+    task = CircleTask(wrist_arm, cfg)
+    lo, hi = task.q_min, task.q_max
+    assert list(task.posture_moved) == [3]
+    assert task.posture_moved[3] == pytest.approx(float(hi[3] - 0.25 * (hi[3] - lo[3])), abs=1e-12)
+    t = torch.arange(0, 5, 0.002, dtype=torch.float64)
+    ref = task.joint_reference(t)
+    assert ref.converged
+    assert float((hi - ref.q_r).amin()) > 0.2 and float((ref.q_r - lo).amin()) > 0.2
+    assert float(ref.qdd_r.abs().max()) < 0.5
+    m = wrist_arm.model
+    d = mujoco.MjData(m)
+    sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tcp")
+    x, _, _ = task.cartesian(t)
+    for k in range(0, len(t), 125):
+        d.qpos[:] = ref.q_r[k].numpy()
+        mujoco.mj_kinematics(m, d)
+        assert np.linalg.norm(d.site_xpos[sid] - x[k].numpy()) < 1e-9
+    # the home posture: the wrist rides on the end of its range and q_r has corners
+    task.posture = torch.minimum(torch.maximum(wrist_arm.q_home.to(torch.float64), lo), hi)
+    old = task.joint_reference(t)
+    assert int(((hi - old.q_r)[:, 3] <= 1e-9).sum()) > 1000
+    assert float(old.qdd_r.abs().max()) > 100.0
+    # an arm whose circle keeps off the ends keeps the home posture exactly
+    p = tmp_path / "wide_wrist.xml"
+    p.write_text(WRIST_ARM.replace('range="-1.0 0.81"', 'range="-1.0 2.5"'))
+    wide = SerialArm.from_file(p)
+    t2 = CircleTask(wide, cfg)
+    assert t2.posture_moved == {} and torch.equal(t2.posture, wide.q_home.to(torch.float64))
+
+
 def test_an_unreachable_circle_is_refused_fast_naming_the_point(wrist_arm):
     from torch_hri.experiments.arm_tracking import make_reference
 
@@ -229,6 +265,9 @@ def test_robot_agnostic_run_records_the_placement(tmp_path, one_thread, wrist_ar
     assert r["task"]["radius_m"] == pytest.approx(pl["radius_m"], rel=1e-5) and r["collisions"] == []
     assert r["robot"]["derived_defaults"]["task.limit_margin"] == pytest.approx(0.07)
     assert r["task"]["centre_m"] == pytest.approx(pl["centre_m"], abs=1e-6)
+    # the wrist, held on the end of its range with the home posture, is named with its moved posture
+    assert list(r["task"]["posture_moved_rad"]) == ["wrist"] and list(pl["posture_moved_rad"]) == ["3"]
+    assert r["task"]["posture_moved_rad"]["wrist"] == pytest.approx(pl["posture_moved_rad"]["3"])
 
 
 def test_a_home_pose_singular_in_orientation_tracks_the_position_only(tmp_path):

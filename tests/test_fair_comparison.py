@@ -190,7 +190,7 @@ def test_tuned_ablf_holds_the_shared_linear_gain_along_the_task():
         built[block] = next(m for m in ctrls["ablf_nn"].modules() if isinstance(m, ABLFController))
     held, paper = built["tuned"], built["paper"]
     assert held.holds_gain and not paper.holds_gain
-    ka0, kb0 = home_bounds(arm, cfg.tuned.ablf.bound_margin)
+    ka0, kb0 = home_bounds(arm, cfg.tuned.ablf.bound_margin, cfg.tuned.ablf.continuous_bound)
     torch.testing.assert_close(held.gain_hold, ka0 * kb0, rtol=1e-12, atol=0)
     bar = held.barrier
     q_r = ref.q_r[::25]

@@ -117,11 +117,12 @@ def test_held_gain_keeps_the_linear_gain_along_the_reference():
 
 
 def test_held_gain_controller(arm):
-    """ABLFController(hold_gain_at=q0): the law of virtual_control's hold, the same as k_i constant at q_r = q0,
-    and a pose outside the bounds is refused naming the argument."""
+    """ABLFController(gain_hold=k_a,0 k_b,0 at q0): the law of virtual_control's hold, the same as k_i constant at
+    q_r = q0, different elsewhere; a product that is not > 0 per joint is refused naming the argument."""
     b = AsymmetricBarrier([1.0, 0.8], [1.2, 0.9], lower=[-1.5, -1.2], upper=[1.6, 1.4])
     q0 = torch.tensor([0.2, -0.3], dtype=D)
-    held = ABLFController(arm, b, k_i=[30.0, 12.0], K2=[3.0, 2.0], hold_gain_at=q0)
+    ka0, kb0 = b.bounds(q0)
+    held = ABLFController(arm, b, k_i=[30.0, 12.0], K2=[3.0, 2.0], gain_hold=ka0 * kb0)
     paper = ABLFController(arm, b, k_i=[30.0, 12.0], K2=[3.0, 2.0])
     g = torch.Generator().manual_seed(3)
     q, qd, f = torch.randn(4, 2, generator=g, dtype=D) * 0.05, torch.randn(4, 2, generator=g, dtype=D), torch.zeros(4, 2, dtype=D)
@@ -133,10 +134,9 @@ def test_held_gain_controller(arm):
     t_held, _ = held(q_r + q, qd, q_r, z, z, f)
     t_pap2, _ = paper(q_r + q, qd, q_r, z, z, f)
     assert float((t_held - t_pap2).abs().max()) > 1e-3
-    with pytest.raises(ValueError, match="hold_gain_at"):
-        ABLFController(arm, b, hold_gain_at=torch.tensor([1.7, 0.0], dtype=D))
-    with pytest.raises(ValueError, match="hold_gain_at"):
-        ABLFController(arm, b, hold_gain_at=torch.tensor([0.0], dtype=D))
+    for bad in (torch.tensor([0.5, -0.1], dtype=D), torch.tensor([1.0], dtype=D), torch.tensor([1.0, float("nan")], dtype=D)):
+        with pytest.raises(ValueError, match="gain_hold"):
+            ABLFController(arm, b, gain_hold=bad)
 
 
 def test_T_prime_and_V1_gradient(bar):

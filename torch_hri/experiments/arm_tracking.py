@@ -456,6 +456,12 @@ def check_gain_stability(cfg: PandaTrackingConfig, robot, dt: float, derived: di
 _REF_CACHE: dict = {}
 
 
+def _joint_name(robot, i: int) -> str:
+    """The name of arm joint ``i`` (``robot.joint_names`` where the model has them, else ``joint{i}``)."""
+    names = getattr(robot, "joint_names", None)
+    return str(names[i]) if names is not None and i < len(names) else f"joint{i}"
+
+
 def make_reference(panda, task_cfg: CircleTaskConfig, t_final: float, dt: float) -> JointReference:
     """Joint references on the plant's grid t_k = k·dt, k < t_final/dt (cached per process and robot model).
 
@@ -864,6 +870,8 @@ def run_experiment(cfg: PandaTrackingConfig, panda, out_arg, overwrite: bool, la
                                  "free: the home pose is singular (6-D TCP Jacobian rank deficient)"
                                  if task.singular_at_home else f"free: {panda.n_dof} joints track the position only"),
                  "limit_margin_rad": cfg.task.limit_margin,
+                 # the IK's null-space posture of the joints the circle held on an end of their range (else home)
+                 "posture_moved_rad": {_joint_name(panda, i): float(f"{v:.6g}") for i, v in task.posture_moved.items()},
                  "placement": derived.get("task.placement", "task.radius from the config"),
                  "period_s": cfg.task.period, "t_final_s": cfg.sim.t_final,
                  "dt_s": plant.dt, "disturbance": "f(t) = [sin t + 1, cos t + 0.5, 0] N",

@@ -58,8 +58,8 @@ class BoundedABLFController(ABLFController):
                  compensator: Optional[RBFCompensator] = None, pinv: str = "damped", eps: float = 1e-3,
                  t_max: float | Sequence[float] | Tensor = 1.0, freeze_above: Optional[float] = None,
                  torque_limit=None, validate: bool = True, dtype: torch.dtype = torch.float64,
-                 hold_gain_at: Optional[Tensor] = None) -> None:
-        super().__init__(robot, barrier, k_i, K2, compensator, pinv, eps, torque_limit, validate, dtype, hold_gain_at)
+                 gain_hold: Optional[Tensor] = None) -> None:
+        super().__init__(robot, barrier, k_i, K2, compensator, pinv, eps, torque_limit, validate, dtype, gain_hold)
         self.register_buffer("t_max", per_joint("t_max", t_max, self.n_dof, dtype))
         if freeze_above is not None and not freeze_above > 0:
             raise ValueError(f"freeze_above: must be > 0 or None, got {freeze_above}")

@@ -21,7 +21,7 @@ from .barrier import AsymmetricBarrier
 from .baselines import GravityCompensated, PDGravity, PIDGravity
 from .bounded_ablf import BoundedABLFController
 from .controllers import ABLFController, AdaptiveNNController, ModelBasedABLF, PDController
-from .defaults import scaled_gamma
+from .defaults import home_bounds, scaled_gamma
 from .rbf import RBFCompensator
 from .registry import ControllerContext, _register_builtin
 
@@ -195,15 +195,19 @@ def _arm_ablf(network: bool):
         comp = (make_compensator(ctx.settings.nn, ctx.reference, robot, z1_gain=shared_z1_gain(ctx.settings),
                                  z2_gain=_network_z2_gains(ctx.settings))
                 if network else None)
-        # gain_schedule "home": the linear gain k_i k_a k_b held at home, the one the comparator shares
-        hold = robot.q_home if getattr(b, "gain_schedule", "paper") == "home" else None
+        # gain_schedule "home": the linear gain k_i k_a k_b held at its value at home (the bounds k_i was derived
+        # or matched with, floored as there), the one the comparator shares
+        hold = None  # with bounds "constant" the linear gain k_i k_a k_b is constant already
+        if getattr(b, "gain_schedule", "paper") == "home" and b.bounds == "joint_limits":
+            ka0, kb0 = home_bounds(robot, b.bound_margin, b.continuous_bound)
+            hold = ka0 * kb0
         if b.t_max is None:
             inner = ABLFController(robot, ctx.barrier, k_i=b.k_i, K2=b.K2, compensator=comp, pinv=b.pinv, eps=b.eps,
-                                   validate=ctx.validate, hold_gain_at=hold)
+                                   validate=ctx.validate, gain_hold=hold)
         else:  # the bounded virtual control for saturating torques (torch_hri.inner.bounded_ablf)
             inner = BoundedABLFController(robot, ctx.barrier, k_i=b.k_i, K2=b.K2, compensator=comp, pinv=b.pinv,
                                           eps=b.eps, t_max=b.t_max, freeze_above=b.freeze_above, validate=ctx.validate,
-                                          hold_gain_at=hold)
+                                          gain_hold=hold)
         return GravityCompensated(inner, robot)
 
     return build

@@ -379,24 +379,19 @@ class _ABLFMixin(_GainsMixin):
         vc = virtual_control(q, qd, q_r, qd_r, qdd_r, k, ka, kb, bar.p, bar.time_varying, bar.moving, hold)
         return K2, self._shape_virtual_control(vc, qd, qd_r, qdd_r)
 
-    def _init_gain_hold(self, hold_gain_at: Optional[Tensor], dtype: torch.dtype) -> None:
-        """``hold_gain_at``: a joint position q0 (n,) inside the bounds, or None (eq. 35 as printed). With q0 the
-        linear gain k_i k_a k_b is held at its value there, k_i k_a(q0) k_b(q0) (:func:`virtual_control`'s ``hold``)."""
-        self.holds_gain = hold_gain_at is not None
-        if hold_gain_at is None:
+    def _init_gain_hold(self, gain_hold: Optional[Tensor], dtype: torch.dtype) -> None:
+        """``gain_hold``: k_a,0 k_b,0 (n,) > 0, the bounds' product at the pose where k_i was chosen (e.g.
+        :func:`~torch_hri.inner.defaults.home_bounds` at home), or None (eq. 35 as printed): with it the linear
+        gain k_i k_a k_b is held at k_i · gain_hold along the task (:func:`virtual_control`'s ``hold``)."""
+        self.holds_gain = gain_hold is not None
+        if gain_hold is None:
             self.register_buffer("gain_hold", torch.ones(self.n_dof, dtype=dtype))
             return
-        q0 = torch.as_tensor(hold_gain_at, dtype=dtype)
-        if q0.shape != (self.n_dof,) or not bool(torch.isfinite(q0).all()):
-            raise ValueError(f"hold_gain_at: expected a finite joint position of shape ({self.n_dof},), got "
-                             f"{q0.tolist() if q0.dim() <= 1 else tuple(q0.shape)}")
-        ka, kb = self.barrier.bounds(q0)
-        prod = (ka * kb).to(dtype).expand(self.n_dof).clone()
-        if not bool((prod > 0).all()):
-            bad = [i for i in range(self.n_dof) if not float(prod[i]) > 0]
-            raise ValueError(f"hold_gain_at: joints {bad} lie outside their barrier bounds there (k_a k_b = "
-                             f"{[float(prod[i]) for i in bad]}); give a pose inside the bounds, e.g. home")
-        self.register_buffer("gain_hold", prod)
+        h = torch.as_tensor(gain_hold, dtype=dtype).detach().clone()
+        if h.shape != (self.n_dof,) or not bool((torch.isfinite(h) & (h > 0)).all()):
+            raise ValueError(f"gain_hold: expected k_a k_b > 0 (finite) for each of the {self.n_dof} joints, got "
+                             f"{h.tolist() if h.dim() <= 1 else tuple(h.shape)}")
+        self.register_buffer("gain_hold", h)
 
     def _shape_virtual_control(self, vc: VirtualControl, qd: Tensor, qd_r: Tensor, qdd_r: Tensor) -> VirtualControl:
         """The hook on eq. 35: the virtual control the law uses, from :func:`virtual_control`'s; the identity
@@ -420,14 +415,15 @@ class ABLFController(_NNMixin, _ABLFMixin, InnerController):
         compensator: RBFCompensator or None.
         pinv: one of PINV_MODES; eps: ε of the damped / thresholded inverse.
         torque_limit: optional per-joint |τ| limit (n,).
-        hold_gain_at: optional joint position q0 (n,), e.g. home: the linear gain k_i k_a k_b is held at its
-            value there along the task (:func:`virtual_control`'s ``hold``); None: k_i constant (eq. 35).
+        gain_hold: optional k_a,0 k_b,0 (n,) > 0, the bounds' product where k_i was chosen (home): the linear
+            gain k_i k_a k_b is held at k_i · gain_hold along the task (:func:`virtual_control`'s ``hold``);
+            None: k_i constant (eq. 35).
     """
 
     def __init__(self, robot: KinematicModel, barrier: AsymmetricBarrier, k_i=50.0, K2=3.0,
                  compensator: Optional[RBFCompensator] = None, pinv: str = "damped", eps: float = 1e-3,
                  torque_limit=None, validate: bool = True, dtype: torch.dtype = torch.float64,
-                 hold_gain_at: Optional[Tensor] = None) -> None:
+                 gain_hold: Optional[Tensor] = None) -> None:
         super().__init__(robot, barrier, torque_limit, validate, dtype)
         if pinv not in PINV_MODES:
             raise ValueError(f"pinv: expected one of {PINV_MODES}, got {pinv!r}")
@@ -436,7 +432,7 @@ class ABLFController(_NNMixin, _ABLFMixin, InnerController):
         if compensator is not None and compensator.n_dof != self.n_dof:
             raise ValueError(f"compensator: has {compensator.n_dof} joints but the robot has {self.n_dof}")
         self._init_gains(k_i, K2, dtype)
-        self._init_gain_hold(hold_gain_at, dtype)
+        self._init_gain_hold(gain_hold, dtype)
         self.compensator = compensator
         self.pinv, self.eps = pinv, float(eps)
         self.requires_inside = True

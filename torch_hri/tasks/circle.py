@@ -9,6 +9,12 @@ Joint references: q_r(t) = IK(x_d(t), R_home) by batched damped least squares wi
 pull to the home posture, so q_r is a smooth function of t (the Panda's redundancy is resolved the
 same way at every sample), within the joint limits shrunk by ``limit_margin`` (the IK's active set
 clamps a joint at that bound and the others follow the circle: :func:`torch_hri.robots.ik.dls_ik`).
+A joint the active set holds on the end of that range somewhere on the circle gives q_r(t) a corner where it
+arrives and leaves (a spike of q̈_r: 163 rad/s² on MuJoCo Menagerie's so_arm100, whose wrist-pitch home is
+0.09 rad from its limit, against ~1 rad/s² on every other arm). A redundant arm need not ride on it: its
+null-space posture for that joint is moved into the range, to a quarter of the range from the end it touched
+(then to mid-range), until no joint touches an end at :data:`POSTURE_SAMPLES` points of the circle
+(:attr:`CircleTask.posture_moved`); arms whose circle keeps off the ends keep the home posture, bit for bit.
 When a sample cannot be reached within those limits the reference is returned at once with
 ``converged`` false (no finite differences): the caller refuses the task naming the first such point
 (``ik_task_error``). ``radius`` null: the tracking commands size the circle from the model first
@@ -30,10 +36,21 @@ import torch
 
 from ..robots.panda import Panda
 
-__all__ = ["CircleTaskConfig", "CircleTask", "JointReference", "paper_disturbance", "ORIENTATION_SIGMA_MIN"]
+__all__ = ["CircleTaskConfig", "CircleTask", "JointReference", "paper_disturbance", "ORIENTATION_SIGMA_MIN",
+           "POSTURE_SAMPLES", "PIN_TOL", "POSTURE_STEPS"]
 
-#: smallest singular value of the (6, n) TCP Jacobian at home below which the circle is tracked in position only
-ORIENTATION_SIGMA_MIN = 1e-3
+#: smallest singular value of the (6, n) TCP Jacobian (rows m/rad and rad/rad) at home below which the circle is
+#: tracked in position only. Near a wrist singularity holding the orientation takes joint speeds ~ |ẋ_d| / σ_min:
+#: MuJoCo Menagerie's Trossen vx300s and wx250s sit at σ_min = 0.017 and 0.014 at home, and their circles of 5 cm
+#: (6 cm/s) asked forearm roll and wrist rotate for 6.5 and 8.2 rad/s through a near-alignment; the other
+#: orientation-holding arms of Menagerie have 0.056 or more at home and 0.047 or more along their circles
+ORIENTATION_SIGMA_MIN = 0.03
+#: points of the circle at which the IK's solutions are checked for joints held on the end of their range
+POSTURE_SAMPLES = 96
+#: rad: a joint this close to the end of the IK's range is held there by the active set
+PIN_TOL = 1e-9
+#: the posture of a joint held on an end of its range moves to these fractions of the range from that end
+POSTURE_STEPS = (0.25, 0.5)
 
 
 @dataclasses.dataclass
@@ -95,6 +112,38 @@ class CircleTask:
         if getattr(panda, "n_dof", 7) >= 6 and hasattr(panda, "jacobian6"):
             self.singular_at_home = bool(torch.linalg.svdvals(panda.jacobian6(q_h))[-1] < ORIENTATION_SIGMA_MIN)
         self.q_min, self.q_max = self.ik_limits(panda, m or 0.0)
+        # the null-space posture of the margined IK: home moved inside the range (so that the pull does not press
+        # a joint whose home is near a limit), and off the end of the range where the circle pins a joint there
+        self.posture = torch.minimum(torch.maximum(q_h, self.q_min), self.q_max)
+        self.posture_moved: dict[int, float] = {}  # joint index -> posture [rad], the joints moved off an end
+        if m:
+            self._settle_posture()
+
+    def pinned(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(at_lo, at_hi): (n,) bool, the joints that ``q: (N, n)`` holds on the lower / upper end of the IK's
+        range (within :data:`PIN_TOL`) at one sample or more; continuous joints never."""
+        finite = torch.isfinite(self.q_min) & torch.isfinite(self.q_max)
+        at_lo = ((q - self.q_min) <= PIN_TOL).any(0) & finite
+        at_hi = ((self.q_max - q) <= PIN_TOL).any(0) & finite
+        return at_lo, at_hi
+
+    def _settle_posture(self) -> None:
+        """Move the posture of the joints the circle holds on an end of their range (module docstring)."""
+        t = torch.arange(POSTURE_SAMPLES, dtype=torch.float64) * (self.cfg.period / POSTURE_SAMPLES)
+        width = self.q_max - self.q_min
+        for frac in POSTURE_STEPS:
+            res = self._ik(t, None)
+            if not bool(res.converged.all()):
+                return  # out of reach: the caller refuses the circle with the IK's own error
+            at_lo, at_hi = self.pinned(res.q)
+            if not bool((at_lo | at_hi).any()):
+                return
+            target = torch.where(at_lo & at_hi, self.q_min + 0.5 * width,
+                                 torch.where(at_hi, self.q_max - frac * width, self.q_min + frac * width))
+            moved = at_lo | at_hi
+            self.posture = torch.where(moved, target, self.posture)
+            for i in torch.nonzero(moved).flatten().tolist():
+                self.posture_moved[i] = float(self.posture[i])
 
     @staticmethod
     def ik_limits(robot, margin: float) -> tuple[torch.Tensor, torch.Tensor]:
@@ -130,7 +179,8 @@ class CircleTask:
         An arm with fewer joints, or one whose home pose is a singularity (MuJoCo Menagerie's AgileX Piper:
         joint 5 at 0 aligns joints 4 and 6, σ_min = 0), tracks the position only: around a singular home the
         orientation is held only by turning the aligned joints through large angles within a few ms (the
-        IK stalled at the circle's second sample)."""
+        IK stalled at the circle's second sample); near one (σ_min below 0.03, e.g. Trossen's vx300s) it takes
+        several rad/s of the aligned joints."""
         return getattr(self.panda, "n_dof", 7) >= 6 and not self.singular_at_home
 
     def _ik(self, t: torch.Tensor, q0: torch.Tensor | None):
@@ -140,11 +190,8 @@ class CircleTask:
             return self.panda.ik(x, R, q0)
         from ..robots.ik import dls_ik
 
-        # the IK of Panda.ik / SerialArm.ik (dls_ik, same defaults) in the margined range, the posture (home)
-        # moved inside it so that the null-space pull does not press a joint whose home is near a limit
-        home = self.panda.q_home.to(torch.float64)
-        posture = torch.minimum(torch.maximum(home, self.q_min), self.q_max)
-        return dls_ik(self.panda, x, R, q0, q_posture=posture, q_min=self.q_min, q_max=self.q_max)
+        # the IK of Panda.ik / SerialArm.ik (dls_ik, same defaults) in the margined range, with the posture above
+        return dls_ik(self.panda, x, R, q0, q_posture=self.posture, q_min=self.q_min, q_max=self.q_max)
 
     def joint_reference(self, t: torch.Tensor) -> JointReference:
         """Joint references at the times ``t: (T,)`` (float64)."""
