@@ -127,7 +127,7 @@ def test_shipped_panda_tracking_config_is_matched():
 
 def test_both_networks_scale_alpha_dot_by_the_shared_z1_gain():
     """The network's α̇ input carries the feedback term g ż1 (α̇ = q̈_r − g ż1 near z1 = 0): its scale covers
-    g · 0.025 rad/s, the same for both learned laws, and the robot-agnostic ABLF is unbounded like its
+    g · 0.1 rad/s, the same for both learned laws, and the robot-agnostic ABLF is unbounded like its
     comparator (no t_max, no adaptation gate)."""
     from torch_hri.experiments.arm_tracking import build_controllers, make_plant, make_reference
     from torch_hri.inner.builtin_controllers import ALPHA_DOT_VELOCITY_ERROR
@@ -163,7 +163,7 @@ def test_both_networks_scale_alpha_dot_by_the_shared_z1_gain():
     want = torch.maximum(torch.maximum(qdd, torch.full_like(qdd, cfg.tuned.nn.scale_floor[3])),
                          g * ALPHA_DOT_VELOCITY_ERROR)
     torch.testing.assert_close(na.rbf.scale[:, 3], want, rtol=1e-12, atol=0)
-    assert bool((na.rbf.scale[:, 3] >= 1.25 - 1e-9).all())  # g >= 50 1/s on every UR5e joint: at least 1.25
+    assert bool((na.rbf.scale[:, 3] >= 5.0 - 1e-9).all())  # g >= 50 1/s on every UR5e joint: at least 5 rad/s²
     assert not any(isinstance(m, BoundedABLFController) for m in ctrls["ablf_nn"].modules())
 
 

@@ -58,8 +58,11 @@ def make_barrier(robot, cfg, ref) -> AsymmetricBarrier:
     return AsymmetricBarrier.constant(ka, kb)
 
 
-#: rad/s, the velocity error whose feedback term g ż1 the network's α̇ input scale covers (make_compensator)
-ALPHA_DOT_VELOCITY_ERROR = 0.025
+#: rad/s, the velocity error whose feedback term g ż1 the network's α̇ input scale covers (make_compensator).
+#: 0.025 still left the path ringing at ~56 Hz once the weights had grown (MuJoCo Menagerie's ARX L5, elbow:
+#: network torque rate p99 830 N·m/s at 5 s); 0.1 removed it there and on the Unitree Z1 and Kinova Gen3
+#: (docs/robots.md), at the cost of a coarser q̈_r feature where g is large (the low-cost arm)
+ALPHA_DOT_VELOCITY_ERROR = 0.1
 
 
 def network_z2_gain(cfg, n: int) -> float:
@@ -94,9 +97,13 @@ def make_compensator(cfg, ref, robot=None, z1_gain=None, z2_gain=None) -> RBFCom
     (often the 0.5 floor) makes the network's α̇ input a velocity feedback path of gain ~ Ŵ g / s_α̇ with a sign
     the weights choose. On the Menagerie xArm7 that path rang at the Nyquist rate (torque rate p99 ~2000
     N·m/s against PD's 55, 1340 samples above 1000 N·m/s). With ``z1_gain`` the α̇ scale also covers
-    g · :data:`ALPHA_DOT_VELOCITY_ERROR`, a velocity error of 0.025 rad/s::
+    g · :data:`ALPHA_DOT_VELOCITY_ERROR`, a velocity error of 0.1 rad/s::
 
-        s_α̇,i = max(max|q̈_r,i|, scale_floor[3], g_i · 0.025 rad/s)
+        s_α̇,i = max(max|q̈_r,i|, scale_floor[3], g_i · 0.1 rad/s)
+
+    The path's velocity gain is then about |Ŵ_i| ∂S/∂u / 0.1 rad/s whatever g: with 0.025 rad/s it grew with the
+    weights until it rang at ~56 Hz on MuJoCo Menagerie's ARX L5 (elbow: network torque rate p99 830 N·m/s, 24
+    samples above 1000 N·m/s in 5 s); with 0.1 its p99 is 6 N·m/s and the joint error 12 % lower.
 
     ``z2_gain`` (n,) [N·m·s/rad]: the laws' K2 (the smaller of the two per joint), for low-frequency learning. Seen from z2 the network is a
     filter from z2 to its torque: with S frozen, ‖S‖² Γ (s + λ) / (s (s + κΓ + λ)), a gain ‖S‖²/κ between λ and
