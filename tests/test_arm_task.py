@@ -298,3 +298,39 @@ def test_a_home_pose_singular_in_orientation_tracks_the_position_only(tmp_path):
         assert ref.converged and float(ref.ik_task_error.max()) < 1e-9
         x, _ = arm.fk(ref.q_r)  # the position follows the circle either way
         torch.testing.assert_close(x, ref.x_d, atol=1e-9, rtol=0)
+
+
+def test_a_circle_through_an_orientation_singularity_is_refused_naming_it(monkeypatch):
+    """Where the circle holds the orientation, placement also needs σ_min of the (6, n) TCP Jacobian >=
+    ORIENTATION_SIGMA_MIN at every sample: the UR5e's 10 cm circle passes at 0.03 (its smallest σ_min, as
+    MuJoCo's site Jacobian at the IK's solutions says; this UR5e asset: 0.21); against a threshold just above that the same circle is
+    refused, naming the sample and the value."""
+    from torch_hri.resources import asset_path
+    from torch_hri.tasks import placement
+
+    arm = SerialArm.from_file(asset_path("ur5e.xml"))
+    cfg = CircleTaskConfig(radius=None, limit_margin=0.07)
+    reach = placement.arm_reach(arm)
+    reason, stats = placement.check_circle(arm, cfg, 0.1, reach)
+    assert reason is None
+    task = CircleTask(arm, CircleTaskConfig(radius=0.1, limit_margin=0.07))
+    ts = torch.arange(placement.N_POINTS, dtype=torch.float64) * (task.cfg.period / placement.N_POINTS)
+    q = task._ik(ts, None).q
+    m = arm.model
+    d = mujoco.MjData(m)
+    sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, arm.site)
+    jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+    sig = []
+    for qk in q.numpy():
+        d.qpos[:] = qk
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_jacSite(m, d, jp, jr, sid)
+        sig.append(np.linalg.svd(np.vstack([jp, jr]), compute_uv=False)[-1])
+    assert 0.15 < min(sig) < 0.3
+    above = round(float(min(sig)) + 0.002, 3)
+    monkeypatch.setattr(placement, "ORIENTATION_SIGMA_MIN", above)
+    reason, _ = placement.check_circle(arm, cfg, 0.1, reach)
+    k = int(np.argmin(sig))
+    assert reason is not None and reason.startswith(f"sample {k} ")
+    assert f"near a singularity of the orientation (sigma_min(J) = {min(sig):.3g} < {above})" in reason

@@ -172,7 +172,7 @@ def test_tuned_ablf_holds_the_shared_linear_gain_along_the_task():
     comparator's stiffness over K2, at every sample of the reference (∂T/∂z1 by central differences through the
     controller's own virtual control); the paper block keeps eq. 35 as printed; an unknown mode is refused by name."""
     from torch_hri.experiments.arm_tracking import build_controllers, make_plant, make_reference
-    from torch_hri.inner.controllers import ABLFController, virtual_control
+    from torch_hri.inner.controllers import ABLFController
 
     arm = _arm("ur5e.xml")
     cfg = robot_agnostic_config()
@@ -196,8 +196,8 @@ def test_tuned_ablf_holds_the_shared_linear_gain_along_the_task():
     q_r = ref.q_r[::25]
     ka, kb = bar.bounds(q_r)
     z, h = torch.zeros_like(q_r), 1e-7
-    T = lambda z1: virtual_control(q_r + z1, z, q_r, z, z, held.k_i, ka, kb, bar.p, bar.time_varying,  # noqa: E731
-                                   bar.moving, held.gain_hold).T
+    # through the controller's own terms (its gains, barrier and hold), z1 = ±h about each reference sample
+    T = lambda z1: held._ablf_terms(q_r + z1, z, q_r, z, z, torch.zeros(len(q_r), 3, dtype=torch.float64))[1].T  # noqa: E731
     slope = (T(z + h) - T(z - h)) / (2 * h)
     stiff = (1.0 + torch.tensor(cfg.tuned.adaptive_nn.K2, dtype=torch.float64)
              * torch.tensor(cfg.tuned.adaptive_nn.k, dtype=torch.float64)) / held.K2

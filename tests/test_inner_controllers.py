@@ -139,6 +139,28 @@ def test_held_gain_controller(arm):
             ABLFController(arm, b, gain_hold=bad)
 
 
+def test_held_gain_survives_state_dicts_and_scripting(arm):
+    """gain_hold is how the controller was built, not learned state: a state dict carries no hold (an old one,
+    without the key, loads strictly), loading one never switches a hold on or off, and the scripted controller
+    gives the eager torque."""
+    b = AsymmetricBarrier([1.0, 0.8], [1.2, 0.9], lower=[-1.5, -1.2], upper=[1.6, 1.4])
+    ka0, kb0 = b.bounds(torch.tensor([0.2, -0.3], dtype=D))
+    held = ABLFController(arm, b, k_i=[30.0, 12.0], K2=[3.0, 2.0], gain_hold=ka0 * kb0)
+    plain = ABLFController(arm, b, k_i=[30.0, 12.0], K2=[3.0, 2.0])
+    assert "gain_hold" not in held.state_dict() and "gain_hold" not in plain.state_dict()
+    q_r = torch.tensor([[1.3, 1.1], [-1.2, 0.4]], dtype=D)
+    q, qd, z = q_r + 0.01, torch.full_like(q_r, 0.2), torch.zeros_like(q_r)
+    before, _ = held(q, qd, q_r, z, z, z)
+    held.load_state_dict(plain.state_dict(), strict=True)
+    after, _ = held(q, qd, q_r, z, z, z)
+    torch.testing.assert_close(after, before, rtol=0, atol=0)
+    torch.testing.assert_close(held.gain_hold, ka0 * kb0, rtol=0, atol=0)
+    scripted = torch.jit.script(held)
+    torch.testing.assert_close(scripted(q, qd, q_r, z, z, z)[0], before, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(torch.jit.script(plain)(q, qd, q_r, z, z, z)[0], plain(q, qd, q_r, z, z, z)[0],
+                               rtol=1e-12, atol=1e-12)
+
+
 def test_T_prime_and_V1_gradient(bar):
     k = torch.tensor([50.0, 20.0], dtype=D)
     z = torch.tensor([[-0.9, 0.5], [0.3, -0.7], [1.1, 0.85], [-0.2, -0.01]], dtype=D)

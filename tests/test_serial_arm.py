@@ -295,7 +295,8 @@ def test_circle_task_is_position_only_below_six_joints(tmp_path):
 
 
 def test_torque_limits_are_estimated_when_the_file_bounds_none(tmp_path):
-    """Position servos without forcerange (as in several Menagerie arms): τ_i = max(2 max|G_i|, 0.1 max_j)."""
+    """Position servos without forcerange (as in several Menagerie arms): τ_i = max(e_i, 0.1 max_j e_j),
+    e_i = 2 (max|G_i| + f_i) with f_i the joint's frictionloss (here 0, then 0.7 N·m on j3)."""
     text = TRICKY.replace('<motor joint="j1" ctrlrange="-5 5" gear="2"/>', '<position joint="j1" kp="100"/>')
     text = text.replace('<motor joint="j2a" ctrlrange="-4 4"/>', '<position joint="j2a" kp="100"/>')
     text = text.replace('<general joint="j2b" forcerange="-3 4" gainprm="10" biastype="affine" biasprm="0 -10 0"/>',
@@ -313,6 +314,19 @@ def test_torque_limits_are_estimated_when_the_file_bounds_none(tmp_path):
     big = tl > 0.1 * tl.max() + 1e-9
     ratio = tl[big] / (2 * gmax[big])  # 1024 samples vs 4000 others: a little below, never far
     assert (ratio > 0.9).all() and (ratio < 1.05).all(), ratio
+    # the file's dry friction counts: 0.7 N·m on j3 adds 1.4 N·m to its estimate (read back from MuJoCo's model)
+    fr = text.replace('<joint name="j3"', '<joint name="j3" frictionloss="0.7"')
+    assert fr != text
+    p.write_text(fr)
+    arm_f = SerialArm.from_file(p)
+    mm = arm_f.model
+    assert float(mm.dof_frictionloss[mm.jnt_dofadr[mujoco.mj_name2id(mm, mujoco.mjtObj.mjOBJ_JOINT, "j3")]]) == 0.7
+    e = 2 * gmax.clone()
+    e[3] += 1.4
+    want = torch.maximum(e, 0.1 * e.max())
+    torch.testing.assert_close(arm_f.torque_limit, want.to(arm_f.torque_limit), rtol=0.1, atol=1e-9)
+    torch.testing.assert_close(arm_f.torque_limit[:3], tl[:3], rtol=1e-12, atol=0)  # the others as before
+    assert float(arm_f.torque_limit[3]) > 3 * float(tl[3])  # j3 was on the 0.1 floor (0.48 N·m): now 1.57
     # a file mixing bounded and unbounded actuators is refused
     mixed = text.replace('<position joint="j3" kp="100"/>', '<motor joint="j3" ctrlrange="-2 2"/>')
     p.write_text(mixed)

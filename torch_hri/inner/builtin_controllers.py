@@ -204,8 +204,10 @@ def _arm_ablf(network: bool):
                 if network else None)
         # gain_schedule "home": the linear gain k_i k_a k_b held at its value at home (the bounds k_i was derived
         # or matched with, floored as there), the one the comparator shares
-        hold = None  # with bounds "constant" the linear gain k_i k_a k_b is constant already
-        if getattr(b, "gain_schedule", "paper") == "home" and b.bounds == "joint_limits":
+        # (with bounds "constant" too: the bounds there are shrunk along the task, below the home ones the gains
+        # were matched with; the held gain k_i k_a,0 k_b,0 / (k_a k_b) is then one constant per joint)
+        hold = None
+        if getattr(b, "gain_schedule", "paper") == "home":
             ka0, kb0 = home_bounds(robot, b.bound_margin, b.continuous_bound)
             hold = ka0 * kb0
         if b.t_max is None:

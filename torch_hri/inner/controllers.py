@@ -383,15 +383,17 @@ class _ABLFMixin(_GainsMixin):
         """``gain_hold``: k_a,0 k_b,0 (n,) > 0, the bounds' product at the pose where k_i was chosen (e.g.
         :func:`~torch_hri.inner.defaults.home_bounds` at home), or None (eq. 35 as printed): with it the linear
         gain k_i k_a k_b is held at k_i · gain_hold along the task (:func:`virtual_control`'s ``hold``)."""
+        # not persistent (like the network's lf_kappa): the hold is part of how the controller was built, not of
+        # its learned state, so a state dict neither carries it into a controller built without one nor lacks it
         self.holds_gain = gain_hold is not None
         if gain_hold is None:
-            self.register_buffer("gain_hold", torch.ones(self.n_dof, dtype=dtype))
+            self.register_buffer("gain_hold", torch.ones(self.n_dof, dtype=dtype), persistent=False)
             return
         h = torch.as_tensor(gain_hold, dtype=dtype).detach().clone()
         if h.shape != (self.n_dof,) or not bool((torch.isfinite(h) & (h > 0)).all()):
             raise ValueError(f"gain_hold: expected k_a k_b > 0 (finite) for each of the {self.n_dof} joints, got "
                              f"{h.tolist() if h.dim() <= 1 else tuple(h.shape)}")
-        self.register_buffer("gain_hold", h)
+        self.register_buffer("gain_hold", h, persistent=False)
 
     def _shape_virtual_control(self, vc: VirtualControl, qd: Tensor, qd_r: Tensor, qdd_r: Tensor) -> VirtualControl:
         """The hook on eq. 35: the virtual control the law uses, from :func:`virtual_control`'s; the identity

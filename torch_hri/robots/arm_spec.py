@@ -47,10 +47,13 @@ Conventions for a file we have not seen (the same everywhere in torch-hri):
   or ``ctrlrange`` × gain × gear for a plain motor, or the joint's ``actuatorfrcrange``. A file that
   bounds no joint torque (MuJoCo Menagerie's position servos have a position ``ctrlrange`` and often
   no ``forcerange``) gets an *estimate* from its own model, flagged ``torque_limit_source =
-  "estimated"``: τ_i = max(2 max_q |G_i(q)|, 0.1 max_j 2 max_q |G_j(q)|), with the gravity torque
+  "estimated"``: τ_i = max(e_i, 0.1 max_j e_j), e_i = 2 (max_q |G_i(q)| + f_i), with the gravity torque
   G taken by MuJoCo at 1024 seeded configurations in the arm joints' ranges ([-π, π] for a
-  continuous joint; held joints at home) -- twice what holding the arm against gravity needs, and at
-  least a tenth of the largest (wrist joints carry little weight). Position and velocity servos on
+  continuous joint; held joints at home) and f_i the joint's dry friction (``frictionloss``) -- twice
+  what holding the arm against gravity and breaking its friction away needs, and at least a tenth of
+  the largest (wrist joints carry little weight). Without f a wrist's estimate can sit barely above
+  its own friction: MuJoCo Menagerie's Unitree Z1 (1 N·m on every joint) got 2.55 N·m, and its
+  wrist pitch saturated on 46 % of the samples. Position and velocity servos on
   the arm joints (``biastype="affine"``, e.g. Menagerie's ``<position>``) are replaced by torque
   motors in the plant; ``replaced_servos`` lists them;
 - joint velocity limits: a ``<custom><numeric name="velocity_limit" data="..."/></custom>`` entry
@@ -598,9 +601,10 @@ def _held(m: mujoco.MjModel, d: mujoco.MjData, held: list[int], held_acts: list[
 
 def _estimated_torque_limit(m: mujoco.MjModel, qadr, vadr, lo: np.ndarray, hi: np.ndarray, qpos_home: np.ndarray,
                             samples: int = 1024, seed: int = 0) -> np.ndarray:
-    """τ_i = max(2 max_q |G_i(q)|, 0.1 max_j 2 max_q |G_j(q)|) over ``samples`` seeded configurations of
+    """τ_i = max(e_i, 0.1 max_j e_j), e_i = 2 (max_q |G_i(q)| + f_i), over ``samples`` seeded configurations of
     the arm joints in their ranges ([-π, π] where a joint has none), held joints at home (MuJoCo's
-    ``qfrc_bias`` at q̇ = 0 on the arm dofs, on a copy of the model without gravity compensation)."""
+    ``qfrc_bias`` at q̇ = 0 on the arm dofs, on a copy of the model without gravity compensation); f_i the
+    dof's ``frictionloss``."""
     import copy
 
     mm = copy.deepcopy(m)
@@ -617,7 +621,7 @@ def _estimated_torque_limit(m: mujoco.MjModel, qadr, vadr, lo: np.ndarray, hi: n
         d.qvel[:] = 0.0
         mujoco.mj_forward(mm, d)
         g = np.maximum(g, np.abs(d.qfrc_bias[list(vadr)]))
-    est = 2.0 * g
+    est = 2.0 * (g + np.asarray(m.dof_frictionloss, dtype=float)[list(vadr)])
     top = float(est.max())
     if not top > 0:
         raise ValueError("the model bounds no joint torque and has no weight to estimate one from; give the "

@@ -116,6 +116,8 @@ class CircleTask:
         # a joint whose home is near a limit), and off the end of the range where the circle pins a joint there
         self.posture = torch.minimum(torch.maximum(q_h, self.q_min), self.q_max)
         self.posture_moved: dict[int, float] = {}  # joint index -> posture [rad], the joints moved off an end
+        # (sample, joint) pairs of the POSTURE_SAMPLES checked that still sit on an end of the range (q_r has corners)
+        self.range_end_samples = 0
         if m:
             self._settle_posture()
 
@@ -128,22 +130,55 @@ class CircleTask:
         return at_lo, at_hi
 
     def _settle_posture(self) -> None:
-        """Move the posture of the joints the circle holds on an end of their range (module docstring)."""
+        """Move the posture of the joints the circle holds on an end of their range (module docstring).
+
+        Each pinned joint steps through :data:`POSTURE_STEPS` on its own (a joint first pinned in a later round
+        starts at the first step); every candidate is solved again, and the posture kept is the one with the
+        fewest pinned samples, the home posture unless a moved one strictly reduces them and converges."""
         t = torch.arange(POSTURE_SAMPLES, dtype=torch.float64) * (self.cfg.period / POSTURE_SAMPLES)
         width = self.q_max - self.q_min
-        for frac in POSTURE_STEPS:
+        home_posture = self.posture.clone()
+        res = self._ik(t, None)
+        if not bool(res.converged.all()):
+            return  # out of reach: the caller refuses the circle with the IK's own error
+        at_lo, at_hi = self.pinned(res.q)
+        count = lambda q: int((torch.minimum(q - self.q_min, self.q_max - q) <= PIN_TOL).sum())  # noqa: E731
+        best, best_count, moved = home_posture, count(res.q), {}
+        self.range_end_samples = best_count
+        if best_count == 0:
+            return
+        step = [0] * len(width)
+        for _ in range(2 * len(POSTURE_STEPS)):
+            pins = at_lo | at_hi
+            if not bool(pins.any()):
+                break
+            posture = self.posture.clone()
+            for i in torch.nonzero(pins).flatten().tolist():
+                if step[i] >= len(POSTURE_STEPS):
+                    continue
+                frac = POSTURE_STEPS[step[i]]
+                step[i] += 1
+                lo_end, hi_end = bool(at_lo[i]), bool(at_hi[i])
+                if lo_end and hi_end:
+                    posture[i] = self.q_min[i] + 0.5 * width[i]
+                elif hi_end:
+                    posture[i] = self.q_max[i] - frac * width[i]
+                else:
+                    posture[i] = self.q_min[i] + frac * width[i]
+            if torch.equal(posture, self.posture):
+                break  # every pinned joint is at its last step
+            self.posture = posture
             res = self._ik(t, None)
             if not bool(res.converged.all()):
-                return  # out of reach: the caller refuses the circle with the IK's own error
+                break
+            c = count(res.q)
+            if c < best_count:
+                best, best_count = posture.clone(), c
+                moved = {i: float(posture[i]) for i in range(len(width)) if bool(posture[i] != home_posture[i])}
             at_lo, at_hi = self.pinned(res.q)
-            if not bool((at_lo | at_hi).any()):
-                return
-            target = torch.where(at_lo & at_hi, self.q_min + 0.5 * width,
-                                 torch.where(at_hi, self.q_max - frac * width, self.q_min + frac * width))
-            moved = at_lo | at_hi
-            self.posture = torch.where(moved, target, self.posture)
-            for i in torch.nonzero(moved).flatten().tolist():
-                self.posture_moved[i] = float(self.posture[i])
+        self.posture = best
+        self.posture_moved = moved
+        self.range_end_samples = best_count
 
     @staticmethod
     def ik_limits(robot, margin: float) -> tuple[torch.Tensor, torch.Tensor]:

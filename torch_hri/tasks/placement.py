@@ -12,8 +12,8 @@ paper's 0.1 m and a small arm gets a circle in proportion. The circle is then ch
 (within the joint limits shrunk by ``task.limit_margin``, from home, as the reference is solved):
 
 - reachable: the IK converges at every sample (task error < 1e-9);
-- off the limits: no joint held on the end of the IK's range, ``limit_margin`` from its limits (continuous
-  joints excepted), after the task moved the posture of such joints into the range
+- off the limits: every joint at least ``limit_margin`` from its limits, and none held on the end of the IK's
+  range there (continuous joints excepted), after the task moved the posture of such joints into the range
   (:attr:`~torch_hri.tasks.circle.CircleTask.posture_moved`): a joint held there gives q_r(t) a corner;
 - away from singularities: σ_min(J_p(q_k)) >= SIGMA_FRACTION · reach, the smallest singular value of
   the (3, n) position Jacobian [m/rad] (near 0 the joint velocities of the circle blow up), and where the
@@ -107,6 +107,9 @@ def check_circle(robot, cfg: CircleTaskConfig, radius: float, reach: float) -> t
         k = int(torch.argmax(err))
         return f"{where(k)} out of reach within the limits (IK task error {float(err[k]):.3g})", stats
     margin = cfg.limit_margin or 0.0
+    if dist.numel() and d_min < margin - 1e-9:  # a joint narrower than 4 margins: the IK's range reaches closer
+        k = int(torch.argmin(dist.min(-1).values))
+        return f"{where(k)} {d_min:.3g} rad from a joint limit (< task.limit_margin {margin:g})", stats
     at_lo, at_hi = task.pinned(q)
     if bool((at_lo | at_hi).any()):  # the IK's range ends margin inside the limits: the active set holds it there
         j = int(torch.nonzero(at_lo | at_hi)[0])
