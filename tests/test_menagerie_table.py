@@ -24,7 +24,7 @@ ARMS = Path(__file__).resolve().parent / "data" / "arms"
 # the shortest run that still gives every metric: 25 steps of the 2 ms arms, no figures
 SHORT = ["--duration", "0.05", "--set", "output.plots=false"]
 HEADER = ("| arm | DOF | gripper held | ablf_nn / pd | bounds held | torque-rate violations > 1000 N·m/s "
-          "(ablf_nn / pd) | run time [s] | note |")
+          "(ablf_nn / pd) | p99 torque rate / pd's (ablf_nn command; its network) | run time [s] | note |")
 
 FLOATING = """<mujoco model="quadruped">
   <worldbody>
@@ -134,17 +134,22 @@ def test_table_resume_and_failure_records(checkout, tmp_path, monkeypatch, capsy
     md = (out / "menagerie_arms.md").read_text()
     assert HEADER in md and HEADER in printed
     rows = [ln for ln in md.splitlines() if ln.startswith("| ") and not ln.startswith("| arm |")]
-    assert len(rows) == 5 and all(len(_row(md, r.split(" | ")[0][2:])) == 8 for r in rows)
-    arm, dof, held, ratio, bounds, rates, t, note = _row(md, "acme_gripper_arm/gripper_arm.xml")
+    assert len(rows) == 5 and all(len(_row(md, r.split(" | ")[0][2:])) == 9 for r in rows)
+    arm, dof, held, ratio, bounds, rates, p99, t, note = _row(md, "acme_gripper_arm/gripper_arm.xml")
     assert (dof, held, bounds) == ("4", "yes", "yes")
     assert float(ratio) == pytest.approx(result["ablf_over_pd"], rel=1e-2)
     assert rates == (f"{result['controllers']['ablf_nn']['torque_rate_violations']} / "
                      f"{result['controllers']['pd']['torque_rate_violations']}")
     assert float(t) > 0
+    a, p = result["controllers"]["ablf_nn"], result["controllers"]["pd"]
+    cmd, net = p99.split("; ")
+    assert float(cmd) == pytest.approx(a["p99_torque_rate"] / p["p99_torque_rate"], rel=0.06)
+    assert float(net) == pytest.approx(a["p99_network_torque_rate"] / p["p99_torque_rate"], rel=0.06)
+    assert p["p99_network_torque_rate"] == 0.0 and a["p99_network_torque_rate"] > 0.0
     _, dof, held, *_, note = _row(md, "vendor_arm/zz_arm.xml")
     assert (dof, held) == ("3", "no") and "--no-meshes" in note and "aa_continuous.xml" in note
-    *_, ratio, bounds, rates, t, note = _row(md, "quadruped/robot.xml")
-    assert (ratio, bounds, rates, t) == ("—", "—", "—", "—") and note.startswith("skipped: floating base")
+    *_, ratio, bounds, rates, p99, t, note = _row(md, "quadruped/robot.xml")
+    assert (ratio, bounds, rates, p99, t) == ("—", "—", "—", "—", "—") and note.startswith("skipped: floating base")
     assert _row(md, "broken/broken.xml")[-1].startswith("failed: MuJoCo cannot compile")
 
     # resume: the same command runs nothing again and keeps every row

@@ -40,10 +40,12 @@ def test_a_breaking_trial_is_recorded_and_the_run_goes_on(tmp_path, capsys):
     with its cause, the batch's other trials are kept, the run exits 0 and a resume reproduces it."""
     args = ["--config", "configs/panda_tracking.yaml", "--out", str(tmp_path), "--trials", "6", "--batch", "3",
             "--init-fraction", "0.8", "--force-max", "200", "--set", "sim.t_final=1.0", "--set", "output.progress=false",
-            # the earlier tuned setting (unbounded eq. 46, k_i = 50, eq. 48) on ideal sensors: the shipped
-            # bounded law, command path and velocity guard do not break here
+            # the earlier tuned setting (unbounded eq. 46, k_i = 50 constant as eq. 35 prints it, eq. 48) on ideal
+            # sensors: the shipped bounded law, command path and velocity guard do not break here, nor does the
+            # held gain
             "--set", "tuned.ablf.t_max=null", "--set", "tuned.ablf.freeze_above=null", "--set", "sensing.enabled=false",
-            "--set", "tuned.ablf.k_i=[50,50,50,50,50,50,50]", "--set", "tuned.nn.adaptation=standard"]
+            "--set", "tuned.ablf.k_i=[50,50,50,50,50,50,50]", "--set", "tuned.nn.adaptation=standard",
+            "--set", "tuned.ablf.gain_schedule=paper"]
     assert run_cli(panda_trials.main, args) == 0, capsys.readouterr().err
     res = json.loads((tmp_path / "trials.json").read_text())
     s, recs = res["summary"], res["records"]

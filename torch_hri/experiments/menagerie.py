@@ -40,6 +40,7 @@ file has held joints), ablf_nn / pd (the ratio of the *average* joint error, mea
 joints of \\|q − q_r\\|: result.json ``ablf_over_pd``, the metric of the README's any-arm row), bounds
 held (ablf_nn inside its barrier at every sample), torque-rate violations of ablf_nn / pd ((sample,
 joint) pairs whose pre-limiter command changes faster than ``sensing.max_torque_rate``, 1000 N·m/s),
+p99 torque rate / pd's (ablf_nn's command and its network's own torque ŴᵀS, each over PD's command p99),
 run time [s] (the arm's process, start to end), note.
 """
 
@@ -419,7 +420,7 @@ def summarise(result: dict) -> dict:
     """The table's facts from one tracking result.json: ``n_dof``, ``arm_joints``, ``held_joints``,
     ``continuous_joints``, ``gripper_held``, ``torque_limit_source``, ``ablf_over_pd`` (average-error
     ratio; None unless both ran), per controller ``controllers: {name: {average_error, rms_error,
-    bounds_held, joint_limit_violations, torque_rate_violations, p99_torque_rate} or {failed, error,
+    bounds_held, joint_limit_violations, torque_rate_violations, p99_torque_rate, p99_network_torque_rate} or {failed, error,
     t_failed_s}}``, ``failed`` (the dotted paths), ``max_torque_rate`` (the rate limit the violations
     count against, None with sensing off), ``slowed`` ({pd, pid, ablf, adaptive_nn: the stiffness scale}
     of the derived gains the stability check slowed, for the settings block the run used) and
@@ -431,7 +432,8 @@ def summarise(result: dict) -> dict:
             ctrls[name] = {"failed": True, "error": m.get("error"), "t_failed_s": m.get("t_failed_s")}
         else:
             ctrls[name] = {k: m.get(k) for k in ("average_error", "rms_error", "bounds_held", "joint_limit_violations",
-                                                  "torque_rate_violations", "p99_torque_rate")}
+                                                  "torque_rate_violations", "p99_torque_rate",
+                                                  "p99_network_torque_rate")}
     derived = robot.get("derived_defaults") or robot.get("derived") or {}
     stab = (derived.get("stability") or {}).get("controllers", {})
     block = result.get("settings", "tuned")
@@ -479,7 +481,8 @@ def table(records: Sequence[dict], max_rate: Optional[float] = None) -> str:
     columns of the module docstring. ``max_rate``: the torque-rate limit named in the header."""
     rate = f"> {max_rate:g} N·m/s" if max_rate else "> limit"
     rows = [f"| arm | DOF | gripper held | ablf_nn / pd | bounds held | torque-rate violations {rate} "
-            f"(ablf_nn / pd) | run time [s] | note |", "|---|---|---|---|---|---|---|---|"]
+            f"(ablf_nn / pd) | p99 torque rate / pd's (ablf_nn command; its network) | run time [s] | note |",
+            "|---|---|---|---|---|---|---|---|---|"]
     for r in records:
         s = r.get("summary") or {}
         dof = s.get("n_dof", r.get("n_dof"))
@@ -493,6 +496,12 @@ def table(records: Sequence[dict], max_rate: Optional[float] = None) -> str:
             return "—" if m.get("failed") or v is None else str(v)
 
         rates = "—" if not s else f"{viol(ab)} / {viol(pd)}"
+
+        def p99_over_pd(key: str) -> str:
+            v, ref = ab.get(key), pd.get("p99_torque_rate")
+            return "—" if ab.get("failed") or pd.get("failed") or v is None or not ref else f"{v / ref:.2g}"
+
+        p99 = "—" if not s else f"{p99_over_pd('p99_torque_rate')}; {p99_over_pd('p99_network_torque_rate')}"
         notes = []
         if r["status"] == "skipped":
             notes.append(f"skipped: {r['reason']}")
@@ -508,7 +517,7 @@ def table(records: Sequence[dict], max_rate: Optional[float] = None) -> str:
         t = r.get("run_time_s")
         rows.append("| " + " | ".join(_cell(x) for x in (
             r["arm"], "—" if dof is None else dof, "—" if dof is None else ("yes" if held else "no"),
-            "—" if ratio is None else f"{ratio:.3g}", bounds, rates, "—" if t is None else f"{t:.1f}",
+            "—" if ratio is None else f"{ratio:.3g}", bounds, rates, p99, "—" if t is None else f"{t:.1f}",
             "; ".join(notes) or "")) + " |")
     return "\n".join(rows)
 

@@ -386,6 +386,8 @@ COMMAND_METRIC_DEFINITIONS = {
                                  "(null if no limit is known)",
     "max_abs_velocity": "per joint max over samples of the true |qd| (rad/s)",
     "rate_limiter_active_fraction": "fraction of (sample, joint) where the rate limiter changed the command",
+    "p99_network_torque_rate": "99th percentile over every sample and joint of |n_k - n_(k-1)| / dt, n the "
+                               "network's own torque W^T S (0 without a network; null if the log has none) (N m/s)",
 }
 
 
@@ -400,4 +402,12 @@ def command_metrics(log, dt: float, limits: dict) -> dict:
     out["max_abs_velocity"] = log.qd.abs().reshape(-1, log.qd.shape[-1]).amax(0).tolist()
     rc = getattr(log, "rate_clipped", None)
     out["rate_limiter_active_fraction"] = 0.0 if rc is None else float(rc.float().mean())
+    # the network's share of the command's rate: the learned laws' feedback (stiffer than a soft PD's) moves the
+    # command on sensor noise too, so the command's p99 alone does not say whether the network rings
+    nn = getattr(log, "nn_out", None)
+    if nn is None or nn.shape[0] < 2:
+        out["p99_network_torque_rate"] = None
+    else:
+        r = (nn[1:] - nn[:-1]).abs().reshape(-1) / dt
+        out["p99_network_torque_rate"] = float(torch.quantile(r.to(torch.float64), 0.99))
     return out
