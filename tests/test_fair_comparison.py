@@ -32,6 +32,21 @@ def _arm(name):
         return SerialArm.from_file(asset_path(name) if name.endswith("ur5e.xml") else ARMS / name)
 
 
+def _resolved_ur5e(t_final: float):
+    """(arm, the robot-agnostic config resolved for it, the circle's reference over ``t_final`` s at 2 ms)."""
+    from torch_hri.experiments.arm_tracking import make_plant, make_reference
+
+    arm = _arm("ur5e.xml")
+    cfg = robot_agnostic_config()
+    cfg.sim.t_final = t_final
+    plant = make_plant(cfg, kinematics=arm)
+    try:
+        cfg, _ = resolve_config(cfg, arm, plant.dt)
+    finally:
+        plant.close()
+    return arm, cfg, make_reference(arm, cfg.task, cfg.sim.t_final, 0.002)
+
+
 def _matched(k_i, k, ka, kb, K2, rtol=1e-12):
     """The same linearised stiffness (torch_hri.inner.stability.equivalent_pd): K2 k_i k_a k_b = 1 + K2 k."""
     k_i, k = torch.as_tensor(k_i, dtype=torch.float64), torch.as_tensor(k, dtype=torch.float64)
@@ -129,20 +144,12 @@ def test_both_networks_scale_alpha_dot_by_the_shared_z1_gain():
     """The network's α̇ input carries the feedback term g ż1 (α̇ = q̈_r − g ż1 near z1 = 0): its scale covers
     g · 0.1 rad/s, the same for both learned laws, and the robot-agnostic ABLF is unbounded like its
     comparator (no t_max, no adaptation gate)."""
-    from torch_hri.experiments.arm_tracking import build_controllers, make_plant, make_reference
+    from torch_hri.experiments.arm_tracking import build_controllers
     from torch_hri.inner.builtin_controllers import ALPHA_DOT_VELOCITY_ERROR
     from torch_hri.inner.bounded_ablf import BoundedABLFController
 
-    arm = _arm("ur5e.xml")
-    cfg = robot_agnostic_config()
-    assert cfg.tuned.ablf.t_max is None and cfg.tuned.ablf.freeze_above is None
-    cfg.sim.t_final = 0.2
-    plant = make_plant(cfg, kinematics=arm)
-    try:
-        cfg, _ = resolve_config(cfg, arm, plant.dt)
-    finally:
-        plant.close()
-    ref = make_reference(arm, cfg.task, cfg.sim.t_final, 0.002)
+    assert robot_agnostic_config().tuned.ablf.t_max is None and robot_agnostic_config().tuned.ablf.freeze_above is None
+    arm, cfg, ref = _resolved_ur5e(0.2)
     ctrls, _ = build_controllers(cfg, arm, ref, cfg.tuned, ["adaptive_nn", "ablf_nn"])
     (na,), (nb,) = ctrls["adaptive_nn"].compensators(), ctrls["ablf_nn"].compensators()
     torch.testing.assert_close(na.rbf.scale, nb.rbf.scale, rtol=0, atol=0)
@@ -171,19 +178,11 @@ def test_tuned_ablf_holds_the_shared_linear_gain_along_the_task():
     """gain_schedule "home" (the tuned blocks): the built ABLF holds k_i k_a k_b at its home value, which is the
     comparator's stiffness over K2, at every sample of the reference (∂T/∂z1 by central differences through the
     controller's own virtual control); the paper block keeps eq. 35 as printed; an unknown mode is refused by name."""
-    from torch_hri.experiments.arm_tracking import build_controllers, make_plant, make_reference
+    from torch_hri.experiments.arm_tracking import build_controllers
     from torch_hri.inner.controllers import ABLFController
 
-    arm = _arm("ur5e.xml")
-    cfg = robot_agnostic_config()
+    arm, cfg, ref = _resolved_ur5e(0.5)
     assert cfg.tuned.ablf.gain_schedule == "home" and cfg.paper.ablf.gain_schedule == "paper"
-    cfg.sim.t_final = 0.5
-    plant = make_plant(cfg, kinematics=arm)
-    try:
-        cfg, _ = resolve_config(cfg, arm, plant.dt)
-    finally:
-        plant.close()
-    ref = make_reference(arm, cfg.task, cfg.sim.t_final, 0.002)
     built = {}
     for block in ("tuned", "paper"):
         ctrls, _ = build_controllers(cfg, arm, ref, getattr(cfg, block), ["ablf_nn"])
