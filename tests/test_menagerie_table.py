@@ -146,6 +146,8 @@ def test_table_resume_and_failure_records(checkout, tmp_path, monkeypatch, capsy
     assert float(cmd) == pytest.approx(a["p99_torque_rate"] / p["p99_torque_rate"], rel=0.06)
     assert float(net) == pytest.approx(a["p99_network_torque_rate"] / p["p99_torque_rate"], rel=0.06)
     assert p["p99_network_torque_rate"] == 0.0 and a["p99_network_torque_rate"] > 0.0
+    assert p["network_torque_rate_violations"] == 0 and a["network_torque_rate_violations"] >= 0
+    assert g["summary"]["controllers"]["ablf_nn"]["network_torque_rate_violations"] == a["network_torque_rate_violations"]
     _, dof, held, *_, note = _row(md, "vendor_arm/zz_arm.xml")
     assert (dof, held) == ("3", "no") and "--no-meshes" in note and "aa_continuous.xml" in note
     *_, ratio, bounds, rates, p99, t, note = _row(md, "quadruped/robot.xml")

@@ -303,3 +303,29 @@ def test_eager_block_draws_equal_the_per_sample_draws():
     key, c2 = stream_key(4, sensing.STREAM_SENSOR), 2 * 2 * n + 2 * m
     z = counter_normal(key, 24 * c2 + torch.arange(c2))
     torch.testing.assert_close(a[2] - x[2], z[2 * 2 * n:].reshape(2, m) * 0.1, rtol=0, atol=1e-15)
+
+
+def test_command_metrics_report_the_network_torque_rate_on_its_own():
+    """p99_network_torque_rate and network_torque_rate_violations are of the network's torque ŴᵀS alone
+    (numpy's percentile as the reference), next to the command's; a log without it reports null."""
+    import types
+
+    import numpy as np
+
+    from torch_hri.sim.sensing import command_metrics
+
+    g = torch.Generator().manual_seed(5)
+    T, n, dt = 400, 3, 1e-3
+    nn_out = torch.cumsum(torch.randn(T, 1, n, generator=g, dtype=torch.float64) * 0.3, 0)  # |Δ| ~ 0.3 N·m
+    fb = torch.cumsum(torch.randn(T, 1, n, generator=g, dtype=torch.float64) * 0.05, 0)
+    log = types.SimpleNamespace(tau_cmd=fb + nn_out, nn_out=nn_out, qd=torch.zeros(T, 1, n, dtype=torch.float64),
+                                rate_clipped=None)
+    m = command_metrics(log, dt, {"max_torque_rate": [1000.0] * n, "velocity_limit": None})
+    r = np.abs(np.diff(nn_out[:, 0].numpy(), axis=0)) / dt
+    assert m["p99_network_torque_rate"] == pytest.approx(np.percentile(r, 99), rel=1e-12)
+    assert m["network_torque_rate_violations"] == int((r > 1000.0).sum()) > 0
+    rc = np.abs(np.diff((fb + nn_out)[:, 0].numpy(), axis=0)) / dt
+    assert m["p99_torque_rate"] == pytest.approx(np.percentile(rc, 99), rel=1e-12)
+    del log.nn_out
+    m = command_metrics(log, dt, {"max_torque_rate": [1000.0] * n, "velocity_limit": None})
+    assert m["p99_network_torque_rate"] is None and m["network_torque_rate_violations"] is None

@@ -420,7 +420,8 @@ def summarise(result: dict) -> dict:
     """The table's facts from one tracking result.json: ``n_dof``, ``arm_joints``, ``held_joints``,
     ``continuous_joints``, ``gripper_held``, ``torque_limit_source``, ``ablf_over_pd`` (average-error
     ratio; None unless both ran), per controller ``controllers: {name: {average_error, rms_error,
-    bounds_held, joint_limit_violations, torque_rate_violations, p99_torque_rate, p99_network_torque_rate} or {failed, error,
+    bounds_held, joint_limit_violations, torque_rate_violations, p99_torque_rate, p99_network_torque_rate,
+    network_torque_rate_violations} or {failed, error,
     t_failed_s}}``, ``failed`` (the dotted paths), ``max_torque_rate`` (the rate limit the violations
     count against, None with sensing off), ``slowed`` ({pd, pid, ablf, adaptive_nn: the stiffness scale}
     of the derived gains the stability check slowed, for the settings block the run used) and
@@ -433,7 +434,7 @@ def summarise(result: dict) -> dict:
         else:
             ctrls[name] = {k: m.get(k) for k in ("average_error", "rms_error", "bounds_held", "joint_limit_violations",
                                                   "torque_rate_violations", "p99_torque_rate",
-                                                  "p99_network_torque_rate")}
+                                                  "p99_network_torque_rate", "network_torque_rate_violations")}
     derived = robot.get("derived_defaults") or robot.get("derived") or {}
     stab = (derived.get("stability") or {}).get("controllers", {})
     block = result.get("settings", "tuned")

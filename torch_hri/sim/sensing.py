@@ -388,6 +388,8 @@ COMMAND_METRIC_DEFINITIONS = {
     "rate_limiter_active_fraction": "fraction of (sample, joint) where the rate limiter changed the command",
     "p99_network_torque_rate": "99th percentile over every sample and joint of |n_k - n_(k-1)| / dt, n the "
                                "network's own torque W^T S (0 without a network; null if the log has none) (N m/s)",
+    "network_torque_rate_violations": "number of (sample, joint) whose network torque rate exceeds max_torque_rate "
+                                      "(null if the log has no network torque)",
 }
 
 
@@ -407,7 +409,9 @@ def command_metrics(log, dt: float, limits: dict) -> dict:
     nn = getattr(log, "nn_out", None)
     if nn is None or nn.shape[0] < 2:
         out["p99_network_torque_rate"] = None
+        out["network_torque_rate_violations"] = None
     else:
-        r = (nn[1:] - nn[:-1]).abs().reshape(-1) / dt
-        out["p99_network_torque_rate"] = float(torch.quantile(r.to(torch.float64), 0.99))
+        r = (nn[1:] - nn[:-1]).abs() / dt
+        out["p99_network_torque_rate"] = float(torch.quantile(r.reshape(-1).to(torch.float64), 0.99))
+        out["network_torque_rate_violations"] = int((r > rate.to(r)).sum())
     return out
