@@ -177,7 +177,8 @@ def test_a_joint_the_circle_pins_on_its_range_gets_its_posture_moved_and_q_r_sta
     cfg = CircleTaskConfig(radius=0.1, limit_margin=0.07)
     task = CircleTask(wrist_arm, cfg)
     lo, hi = task.q_min, task.q_max
-    assert list(task.posture_moved) == [3]
+    assert list(task.posture_moved) == [3] and task.range_end_samples == 0
+    assert CircleTask(wrist_arm, CircleTaskConfig(radius=0.1)).range_end_samples is None  # no margin: not checked
     assert task.posture_moved[3] == pytest.approx(float(hi[3] - 0.25 * (hi[3] - lo[3])), abs=1e-12)
     t = torch.arange(0, 5, 0.002, dtype=torch.float64)
     ref = task.joint_reference(t)

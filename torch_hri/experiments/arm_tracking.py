@@ -873,6 +873,7 @@ def run_experiment(cfg: PandaTrackingConfig, panda, out_arg, overwrite: bool, la
                  # the IK's null-space posture of the joints the circle held on an end of their range (else home)
                  "posture_moved_rad": {_joint_name(panda, i): float(f"{v:.6g}") for i, v in task.posture_moved.items()},
                  # (sample, joint) pairs of the 96 checked still on an end of the IK's range: q_r has corners there
+                 # (null: not checked, without task.limit_margin)
                  "range_end_samples": task.range_end_samples,
                  "placement": derived.get("task.placement", "task.radius from the config"),
                  "period_s": cfg.task.period, "t_final_s": cfg.sim.t_final,

@@ -116,18 +116,23 @@ class CircleTask:
         # a joint whose home is near a limit), and off the end of the range where the circle pins a joint there
         self.posture = torch.minimum(torch.maximum(q_h, self.q_min), self.q_max)
         self.posture_moved: dict[int, float] = {}  # joint index -> posture [rad], the joints moved off an end
-        # (sample, joint) pairs of the POSTURE_SAMPLES checked that still sit on an end of the range (q_r has corners)
-        self.range_end_samples = 0
+        # (sample, joint) pairs of the POSTURE_SAMPLES checked that still sit on an end of the range (q_r has corners);
+        # None: not checked (no limit_margin, or the circle is out of reach)
+        self.range_end_samples: int | None = None
         if m:
             self._settle_posture()
+
+    def pinned_samples(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(lo, hi): (N, n) bool, the samples of ``q: (N, n)`` on the lower / upper end of the IK's range (within
+        :data:`PIN_TOL`), on joints with both limits finite (a continuous joint has no end)."""
+        finite = torch.isfinite(self.q_min) & torch.isfinite(self.q_max)
+        return ((q - self.q_min) <= PIN_TOL) & finite, ((self.q_max - q) <= PIN_TOL) & finite
 
     def pinned(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(at_lo, at_hi): (n,) bool, the joints that ``q: (N, n)`` holds on the lower / upper end of the IK's
         range (within :data:`PIN_TOL`) at one sample or more; continuous joints never."""
-        finite = torch.isfinite(self.q_min) & torch.isfinite(self.q_max)
-        at_lo = ((q - self.q_min) <= PIN_TOL).any(0) & finite
-        at_hi = ((self.q_max - q) <= PIN_TOL).any(0) & finite
-        return at_lo, at_hi
+        lo, hi = self.pinned_samples(q)
+        return lo.any(0), hi.any(0)
 
     def _settle_posture(self) -> None:
         """Move the posture of the joints the circle holds on an end of their range (module docstring).
@@ -142,7 +147,11 @@ class CircleTask:
         if not bool(res.converged.all()):
             return  # out of reach: the caller refuses the circle with the IK's own error
         at_lo, at_hi = self.pinned(res.q)
-        count = lambda q: int((torch.minimum(q - self.q_min, self.q_max - q) <= PIN_TOL).sum())  # noqa: E731
+
+        def count(q: torch.Tensor) -> int:  # the (sample, joint) pairs on an end, on the joints `pinned` looks at
+            lo, hi = self.pinned_samples(q)
+            return int((lo | hi).sum())
+
         best, best_count, moved = home_posture, count(res.q), {}
         self.range_end_samples = best_count
         if best_count == 0:
