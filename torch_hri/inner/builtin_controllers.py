@@ -207,7 +207,7 @@ def _arm_ablf(network: bool):
         # (with bounds "constant" too: the bounds there are shrunk along the task, below the home ones the gains
         # were matched with; the held gain k_i k_a,0 k_b,0 / (k_a k_b) is then one constant per joint)
         hold = None
-        if getattr(b, "gain_schedule", "paper") == "home":
+        if b.gain_schedule == "home":
             ka0, kb0 = home_bounds(robot, b.bound_margin, b.continuous_bound)
             hold = ka0 * kb0
         if b.t_max is None:

@@ -407,11 +407,7 @@ def command_metrics(log, dt: float, limits: dict) -> dict:
     # the network's share of the command's rate: the learned laws' feedback (stiffer than a soft PD's) moves the
     # command on sensor noise too, so the command's p99 alone does not say whether the network rings
     nn = getattr(log, "nn_out", None)
-    if nn is None or nn.shape[0] < 2:
-        out["p99_network_torque_rate"] = None
-        out["network_torque_rate_violations"] = None
-    else:
-        r = (nn[1:] - nn[:-1]).abs() / dt
-        out["p99_network_torque_rate"] = float(torch.quantile(r.reshape(-1).to(torch.float64), 0.99))
-        out["network_torque_rate_violations"] = int((r > rate.to(r)).sum())
+    net = None if nn is None or nn.shape[0] < 2 else torque_rate_metrics(nn, dt, rate)
+    out["p99_network_torque_rate"] = None if net is None else net["p99_torque_rate"]
+    out["network_torque_rate_violations"] = None if net is None else net["torque_rate_violations"]
     return out

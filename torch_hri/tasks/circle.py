@@ -142,22 +142,15 @@ class CircleTask:
         fewest pinned samples, the home posture unless a moved one strictly reduces them and converges."""
         t = torch.arange(POSTURE_SAMPLES, dtype=torch.float64) * (self.cfg.period / POSTURE_SAMPLES)
         width = self.q_max - self.q_min
-        home_posture = self.posture.clone()
+        home = self.posture.clone()
         res = self._ik(t, None)
         if not bool(res.converged.all()):
             return  # out of reach: the caller refuses the circle with the IK's own error
-        at_lo, at_hi = self.pinned(res.q)
-
-        def count(q: torch.Tensor) -> int:  # the (sample, joint) pairs on an end, on the joints `pinned` looks at
-            lo, hi = self.pinned_samples(q)
-            return int((lo | hi).sum())
-
-        best, best_count, moved = home_posture, count(res.q), {}
-        self.range_end_samples = best_count
-        if best_count == 0:
-            return
+        lo, hi = self.pinned_samples(res.q)
+        best, best_count = home, int((lo | hi).sum())
         step = [0] * len(width)
         for _ in range(2 * len(POSTURE_STEPS)):
+            at_lo, at_hi = lo.any(0), hi.any(0)
             pins = at_lo | at_hi
             if not bool(pins.any()):
                 break
@@ -167,10 +160,9 @@ class CircleTask:
                     continue
                 frac = POSTURE_STEPS[step[i]]
                 step[i] += 1
-                lo_end, hi_end = bool(at_lo[i]), bool(at_hi[i])
-                if lo_end and hi_end:
+                if bool(at_lo[i]) and bool(at_hi[i]):
                     posture[i] = self.q_min[i] + 0.5 * width[i]
-                elif hi_end:
+                elif bool(at_hi[i]):
                     posture[i] = self.q_max[i] - frac * width[i]
                 else:
                     posture[i] = self.q_min[i] + frac * width[i]
@@ -180,13 +172,12 @@ class CircleTask:
             res = self._ik(t, None)
             if not bool(res.converged.all()):
                 break
-            c = count(res.q)
+            lo, hi = self.pinned_samples(res.q)
+            c = int((lo | hi).sum())
             if c < best_count:
                 best, best_count = posture.clone(), c
-                moved = {i: float(posture[i]) for i in range(len(width)) if bool(posture[i] != home_posture[i])}
-            at_lo, at_hi = self.pinned(res.q)
         self.posture = best
-        self.posture_moved = moved
+        self.posture_moved = {i: float(best[i]) for i in range(len(width)) if bool(best[i] != home[i])}
         self.range_end_samples = best_count
 
     @staticmethod
